@@ -1,0 +1,81 @@
+"""adit's message contract: typed, frozen messages, their codecs and the topic names.
+
+Importing this package registers every message with :data:`messages.codec.REGISTRY`.
+"""
+
+from messages.codec import (
+    REGISTRY,
+    Codec,
+    DecodeError,
+    EncodeError,
+    MessageError,
+    codec_for,
+    decode,
+    encode,
+    parse_zenoh_encoding,
+    zenoh_encoding,
+)
+from messages.common import (
+    EstimateHealth,
+    FlightMode,
+    ImageFormat,
+    LandedState,
+    LogLevel,
+    Quat,
+    ServiceState,
+    Vec3,
+)
+from messages.control import AttitudeRateThrust, VehicleStatus
+from messages.navigation import GraphEdge, GraphNode, NavGraph, Reference, Waypoint
+from messages.sensors import (
+    CameraCalibration,
+    CameraImage,
+    ImuSample,
+    LidarScan,
+    UwbRange,
+    UwbRangeSet,
+)
+from messages.state import FrameTransform, PoseStamped, StateEstimate
+from messages.system import ClockTick, Heartbeat, LogLine
+from messages.topics import Topic
+
+__all__ = [
+    "REGISTRY",
+    "AttitudeRateThrust",
+    "CameraCalibration",
+    "CameraImage",
+    "ClockTick",
+    "Codec",
+    "DecodeError",
+    "EncodeError",
+    "EstimateHealth",
+    "FlightMode",
+    "FrameTransform",
+    "GraphEdge",
+    "GraphNode",
+    "Heartbeat",
+    "ImageFormat",
+    "ImuSample",
+    "LandedState",
+    "LidarScan",
+    "LogLevel",
+    "LogLine",
+    "MessageError",
+    "NavGraph",
+    "PoseStamped",
+    "Quat",
+    "Reference",
+    "ServiceState",
+    "StateEstimate",
+    "Topic",
+    "UwbRange",
+    "UwbRangeSet",
+    "Vec3",
+    "VehicleStatus",
+    "Waypoint",
+    "codec_for",
+    "decode",
+    "encode",
+    "parse_zenoh_encoding",
+    "zenoh_encoding",
+]

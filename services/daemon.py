@@ -1,0 +1,94 @@
+"""Run one service of a profile as its own OS process (a per-service daemon).
+
+``adit service NAME --profile deploy/x.toml`` and the supervisor both come here; systemd units
+in ``deploy/systemd/`` call the same command. The process stops cleanly on SIGINT/SIGTERM
+(finishing the current callback, running the service's teardown, closing the bus) and also when
+its parent supervisor dies (Linux parent-death signal, plus a ``getppid`` check), so no service
+outlives a crashed or SIGKILLed supervisor.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import dataclasses
+import logging
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+from services.bus import Bus, HubRole
+from services.profile import Profile
+from services.service import ServiceContext, make_clock
+
+ENV_SUPERVISED = "ADIT_SUPERVISED"
+"""Set by the supervisor: the service must die with it."""
+
+_PR_SET_PDEATHSIG = 1
+EXIT_OK = 0
+EXIT_FAILED = 1
+
+
+def die_with_parent(sig: int = signal.SIGTERM) -> None:
+    """Ask Linux to send ``sig`` to this process when its parent dies (no-op elsewhere)."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(sig), 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def configure_logging(name: str, level: int = logging.INFO) -> None:
+    logging.basicConfig(
+        level=level, stream=sys.stderr, force=True,
+        format=f"%(asctime)s.%(msecs)03d %(levelname)-7s {name}: %(message)s",
+        datefmt="%H:%M:%S",
+    )
+
+
+def run_service(profile: Profile, name: str, run_dir: Path | None = None,
+                hub_role: HubRole | None = None, grace_s: float = 5.0) -> int:
+    """Run service ``name`` until a stop signal; returns the process exit status."""
+    spec = profile.service(name)
+    supervised = os.environ.get(ENV_SUPERVISED) == "1"
+    parent = os.getppid()
+    if supervised:
+        die_with_parent(signal.SIGTERM)
+    configure_logging(name)
+    role = hub_role or (HubRole.CONNECT if supervised else profile.bus.hub_role)
+    bus = Bus(dataclasses.replace(profile.bus, hub_role=role))
+    service = spec.service_class(ServiceContext(
+        name=name, config=spec.config, bus=bus, clock=make_clock(spec.clock),
+        topics=spec.topics, run_dir=run_dir, profile=profile))
+
+    stopping = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stopping.set()
+        service.request_stop()
+
+    signal.signal(signal.SIGINT, on_signal)
+    signal.signal(signal.SIGTERM, on_signal)
+
+    worker = threading.Thread(target=service._executor, name=f"svc-{name}", daemon=True)
+    worker.start()
+    deadline = None
+    while not service.wait_stopped(0.2):
+        if supervised and os.getppid() != parent and not stopping.is_set():
+            logging.getLogger(name).warning("supervisor gone: stopping")
+            stopping.set()
+            service.request_stop()
+        if stopping.is_set():
+            deadline = deadline or time.monotonic() + grace_s
+            if time.monotonic() > deadline:
+                logging.getLogger(name).error("did not stop within %.1f s: exiting", grace_s)
+                os._exit(EXIT_FAILED)
+    failed = service.exit_error is not None
+    try:
+        bus.close()
+    except Exception:  # noqa: BLE001
+        pass
+    logging.getLogger(name).info("stopped%s", " after failure" if failed else "")
+    return EXIT_FAILED if failed else EXIT_OK

@@ -1,0 +1,40 @@
+"""Service kinds: the names a profile's ``kind = "..."`` may use.
+
+A kind is a short registered name or a ``package.module:Class`` path (for a user's own service).
+Classes are imported only when a profile uses them.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+KINDS: dict[str, str] = {
+    "recorder": "services.recorder.node:Recorder",
+    "talker": "services.diagnostics.node:Talker",
+    "listener": "services.diagnostics.node:Listener",
+}
+
+
+class ServiceKindError(Exception):
+    """A kind that names no importable Service subclass."""
+
+
+def resolve_kind(kind: str) -> type[Any]:
+    from services.service import Service
+
+    target = KINDS.get(kind, kind)
+    module_name, sep, attr = target.partition(":")
+    if not sep:
+        raise ServiceKindError(
+            f"unknown service kind {kind!r} (known: {', '.join(sorted(KINDS))}, "
+            "or 'package.module:Class')")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise ServiceKindError(f"service kind {kind!r}: cannot import {module_name} ({exc})") \
+            from None
+    cls = getattr(module, attr, None)
+    if not (isinstance(cls, type) and issubclass(cls, Service)):
+        raise ServiceKindError(f"service kind {kind!r}: {target} is not a Service subclass")
+    return cls
