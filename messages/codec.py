@@ -263,7 +263,7 @@ def _json_converter(hint: Any) -> tuple[_Conv, _Enc, dict[str, Any]]:
             return var_tuple, var_enc, {"type": "array", "items": item_schema}
         n = len(args)
         if all(a is float for a in args):
-            return (_float_tuple_conv(n), _float_list,
+            return (_float_tuple_conv(n), _float_list_of(n),
                     {"type": "array", "items": {"type": "number"}, "minItems": n, "maxItems": n})
         convs = [_json_converter(a) for a in args]
 
@@ -300,6 +300,18 @@ def _enum_value(v: Any) -> Any:
 
 def _float_list(v: Any) -> list[float]:
     return [float(x) for x in v]
+
+
+def _float_list_of(n: int) -> _Enc:
+    def enc(v: Any) -> list[float]:
+        if len(v) != n:
+            raise EncodeError(f"expected {n} numbers, got {len(v)}")
+        return [float(x) for x in v]
+    return enc
+
+
+def _reject_constant(name: str) -> Any:
+    raise ValueError(f"non-finite number {name} is not valid JSON")
 
 
 class _JsonSpec:
@@ -382,7 +394,7 @@ class JsonCodec(Generic[M]):
 
     def decode(self, data: bytes) -> M:
         try:
-            obj = json.loads(data)
+            obj = json.loads(data, parse_constant=_reject_constant)
         except (ValueError, UnicodeDecodeError, TypeError, RecursionError) as exc:
             raise DecodeError(f"{self.schema_name}: not JSON ({exc})") from exc
         return self._spec.from_obj(obj, self.schema_name)

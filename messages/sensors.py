@@ -69,6 +69,10 @@ class LidarScan:
         if not (isinstance(a, np.ndarray) and a.ndim == 2 and a.shape[1] == 4
                 and a.dtype == np.dtype("<f4")):
             raise ValueError("xyzi must be an (N, 4) float32 array")
+        if len(a) == 0:
+            raise ValueError("a scan has at least one beam (no-returns are NaN rows)")
+        if not self.frame_id:
+            raise ValueError("frame_id must name the sensor frame")
 
     @classmethod
     def from_xyz(cls, t_ns: int, frame_id: str, xyz_s_m: np.ndarray,
@@ -127,6 +131,12 @@ class CameraImage:
     format: ImageFormat
     data: bytes
 
+    def __post_init__(self) -> None:
+        if not self.data:
+            raise ValueError("empty image data")
+        if not self.frame_id:
+            raise ValueError("frame_id must name the camera's optical frame")
+
 
 def _calib_to_proto(msg: CameraCalibration) -> _PbCalibration:
     pb = _PbCalibration(frame_id=msg.frame_id, width=msg.width_px, height=msg.height_px,
@@ -171,6 +181,8 @@ class CameraCalibration:
     def __post_init__(self) -> None:
         if self.width_px <= 0 or self.height_px <= 0 or self.fx_px <= 0 or self.fy_px <= 0:
             raise ValueError("image size and focal lengths must be positive")
+        if not self.frame_id:
+            raise ValueError("frame_id must name the camera's optical frame")
 
 
 # ------------------------------------------------------------------------------ IMU and UWB

@@ -101,6 +101,9 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
                "services.recorder.commands:replay"),
     "info": ("summarise an MCAP recording (topics, counts, rates, duration)", _info_args,
              "services.recorder.commands:info"),
+    "demo": ("run the main job on the embedded defaults (what `make demo` runs)",
+             lambda p: importlib.import_module("services.demo").add_args(p),
+             "services.demo:demo"),
 }
 
 
