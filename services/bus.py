@@ -16,6 +16,7 @@ runtime moves them onto its executor before decoding (see ``services.service``).
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import json
 import threading
@@ -212,10 +213,8 @@ class Bus:
         with self._owned.lock:
             items, self._owned.items = self._owned.items, []
         for item in reversed(items):
-            try:
+            with contextlib.suppress(Exception):  # closing must not fail half way
                 item.undeclare() if hasattr(item, "undeclare") else item.close()
-            except Exception:  # noqa: BLE001 - closing must not fail half way
-                pass
         self.session.close()
 
     def __enter__(self) -> Bus:

@@ -49,13 +49,17 @@ class SimClock:
     """Simulated time, advanced by :meth:`advance` (fed from the clock topic).
 
     ``now_ns()`` is 0 until the first tick; :attr:`started` tells whether one arrived.
-    Time never runs backwards: an older tick is ignored (it is counted in ``stale_ticks``),
-    except after :meth:`reset` (a replay that loops).
+    Time never runs backwards by a little: a slightly older tick is ignored (counted in
+    ``stale_ticks``). A jump back by more than ``jump_back_ns`` (a replay that loops, a restarted
+    sim) is taken as a new start of time, like ROS's "time jumped backwards": the clock moves there
+    and ``jumps`` counts up, so owners can re-arm their timers.
     """
 
     source = ClockSource.SIM
 
-    def __init__(self) -> None:
+    def __init__(self, jump_back_ns: int = 1_000_000_000) -> None:
+        self.jump_back_ns = jump_back_ns
+        self.jumps = 0
         self._t_ns = 0
         self._started = False
         self._cond = threading.Condition()
@@ -72,8 +76,10 @@ class SimClock:
     def advance(self, t_ns: int) -> None:
         with self._cond:
             if self._started and t_ns < self._t_ns:
-                self.stale_ticks += 1
-                return
+                if self._t_ns - t_ns <= self.jump_back_ns:
+                    self.stale_ticks += 1
+                    return
+                self.jumps += 1
             self._t_ns = t_ns
             self._started = True
             self._cond.notify_all()

@@ -45,7 +45,13 @@ class SourceText:
 
     @classmethod
     def read(cls, path: str | Path) -> SourceText:
-        return cls(str(path), tuple(Path(path).read_text().splitlines()))
+        return cls.from_text(path, Path(path).read_text())
+
+    @classmethod
+    def from_text(cls, path: str | Path, text: str) -> SourceText:
+        # TOML lines end at LF (or CRLF) only; str.splitlines() would also break at U+2028,
+        # U+0085, ... (legal inside TOML strings and comments) and shift every later line.
+        return cls(str(path), tuple(ln.removesuffix("\r") for ln in text.split("\n")))
 
     def line_of(self, dotted: str) -> int | None:
         """1-based line where ``dotted`` (e.g. ``services.nav.params.rate_hz``) is defined.
@@ -57,13 +63,19 @@ class SourceText:
         best_line, best_depth = None, -1
         header = re.compile(r"^\s*\[\[?\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
         current: list[str] = []
+        depth, ml = 0, None  # open brackets / multi-line string delimiter of the current value
         for i, raw in enumerate(self.lines, start=1):
+            if depth or ml:  # a continuation line of a multi-line array, table or string
+                depth, ml = _scan_value(raw, depth, ml)
+                continue
             m = header.match(raw)
             if m:
                 current = [p.strip().strip('"') for p in m.group(1).split(".")]
                 if parts[: len(current)] == current and len(current) > best_depth:
                     best_line, best_depth = i, len(current)
                 continue
+            if "=" in raw:
+                depth, ml = _scan_value(raw.split("=", 1)[1], 0, None)
             if parts[: len(current)] != current:
                 continue
             rest = parts[len(current):]
@@ -82,6 +94,40 @@ class SourceText:
                     if re.search(rf"[{{,]\s*{re.escape(inner)}\s*=", raw):
                         best_line, best_depth = i, depth + 1
         return best_line
+
+
+def _scan_value(text: str, depth: int, ml: str | None) -> tuple[int, str | None]:
+    """Follow ``text`` (a value, or a continuation line of one): returns the brackets still
+    open and the delimiter of a multi-line string still open, so continuation lines are never
+    taken for table headers or keys."""
+    i, n = 0, len(text)
+    while i < n:
+        if ml is not None:
+            end = text.find(ml, i)
+            if end < 0:
+                return depth, ml
+            i, ml = end + 3, None
+            continue
+        ch = text[i]
+        if ch == "#":
+            break
+        if text.startswith(('"""', "'''"), i):
+            i, ml = i + 3, text[i:i + 3]
+        elif ch == '"':
+            i += 1
+            while i < n and text[i] != '"':
+                i += 2 if text[i] == "\\" else 1
+            i += 1
+        elif ch == "'":
+            end = text.find("'", i + 1)
+            i = n if end < 0 else end + 1
+        else:
+            if ch in "[{":
+                depth += 1
+            elif ch in "]}":
+                depth = max(depth - 1, 0)
+            i += 1
+    return depth, ml
 
 
 class _Where:

@@ -9,6 +9,7 @@ outlives a crashed or SIGKILLed supervisor.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import dataclasses
 import logging
@@ -25,6 +26,10 @@ from services.service import ServiceContext, make_clock
 
 ENV_SUPERVISED = "ADIT_SUPERVISED"
 """Set by the supervisor: the service must die with it."""
+ENV_SUPERVISOR_PID = "ADIT_SUPERVISOR_PID"
+"""Set by the supervisor to its pid: the parent this service must die with. Compared with
+``os.getppid()`` instead of the parent seen at start-up, which is already init (or a subreaper)
+when the supervisor died before the service got this far."""
 
 _PR_SET_PDEATHSIG = 1
 EXIT_OK = 0
@@ -48,15 +53,25 @@ def configure_logging(name: str, level: int = logging.INFO) -> None:
     )
 
 
+def _supervisor_pid() -> int:
+    try:
+        return int(os.environ[ENV_SUPERVISOR_PID])
+    except (KeyError, ValueError):
+        return os.getppid()
+
+
 def run_service(profile: Profile, name: str, run_dir: Path | None = None,
                 hub_role: HubRole | None = None, grace_s: float = 5.0) -> int:
     """Run service ``name`` until a stop signal; returns the process exit status."""
     spec = profile.service(name)
     supervised = os.environ.get(ENV_SUPERVISED) == "1"
-    parent = os.getppid()
+    parent = _supervisor_pid() if supervised else os.getppid()
+    configure_logging(name)
     if supervised:
         die_with_parent(signal.SIGTERM)
-    configure_logging(name)
+        if os.getppid() != parent:  # it died before the parent-death signal was armed
+            logging.getLogger(name).error("supervisor (pid %d) already gone: not starting", parent)
+            return EXIT_FAILED
     role = hub_role or (HubRole.CONNECT if supervised else profile.bus.hub_role)
     bus = Bus(dataclasses.replace(profile.bus, hub_role=role))
     service = spec.service_class(ServiceContext(
@@ -86,9 +101,7 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
                 logging.getLogger(name).error("did not stop within %.1f s: exiting", grace_s)
                 os._exit(EXIT_FAILED)
     failed = service.exit_error is not None
-    try:
+    with contextlib.suppress(Exception):
         bus.close()
-    except Exception:  # noqa: BLE001
-        pass
     logging.getLogger(name).info("stopped%s", " after failure" if failed else "")
     return EXIT_FAILED if failed else EXIT_OK

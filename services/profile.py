@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import re
 import tomllib
 import types
 from collections.abc import Mapping
@@ -186,11 +187,13 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None) -
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        line = getattr(exc, "lineno", None)
+        line = getattr(exc, "lineno", None)  # Python >= 3.14; before, only in the message
+        if line is None and (m := re.search(r"\(at line (\d+),", str(exc))):
+            line = int(m.group(1))
         raise ConfigError(f"not valid TOML: {exc}", path, line) from None
     for key, value in (overrides or {}).items():
         _set_dotted(data, key, value)
-    src = SourceText(str(path), tuple(text.splitlines()))
+    src = SourceText.from_text(path, text)
 
     for key in data:
         if key not in _TOP_KEYS:

@@ -18,6 +18,7 @@ and then every 100th is logged, and the service keeps running. A handler that ra
 from __future__ import annotations
 
 import collections
+import contextlib
 import heapq
 import itertools
 import logging
@@ -41,6 +42,7 @@ from services.config import NoParams
 
 M = TypeVar("M")
 C = TypeVar("C")
+H = TypeVar("H")
 
 HEARTBEAT_HZ = 4.0
 _LOG_EVERY = 100
@@ -115,11 +117,9 @@ class ServiceLogger:
                       LogLevel.WARNING: logging.WARNING, LogLevel.ERROR: logging.ERROR,
                       LogLevel.FATAL: logging.CRITICAL}[level], message)
         if self._pub is not None:
-            try:
+            with contextlib.suppress(Exception):  # the bus may be closed at shutdown
                 self._pub.publish(LogLine(t_ns=time.time_ns(), level=level, message=message,
                                           name=self._service.name))
-            except Exception:  # noqa: BLE001 - the bus may already be closed at shutdown
-                pass
 
     def debug(self, message: str) -> None:
         self.log(LogLevel.DEBUG, message)
@@ -159,6 +159,8 @@ class Service(Generic[C]):
         self._queue: queue.SimpleQueue[Any] = queue.SimpleQueue()
         self._timers: list[_Timer] = []  # wall-clock timers
         self._sim_timers: list[_Timer] = []
+        self._seen_jumps = 0
+        self._handles: list[Any] = []
         self._timer_seq = itertools.count()
         self._subs: list[_Subscription] = []
         self._stop = threading.Event()
@@ -166,6 +168,7 @@ class Service(Generic[C]):
         self._ready = threading.Event()
         self._thread: threading.Thread | None = None
         self._wall = WallClock()
+        self._token: Any = None
         self.exit_error: BaseException | None = None
         unknown = set(ctx.topics) - set(self.inputs) - set(self.outputs)
         if unknown:
@@ -196,7 +199,7 @@ class Service(Generic[C]):
         topic = self.outputs.get(role)
         if topic is None:
             raise KeyError(f"{self.name}: {role!r} is not an output role")
-        return self.bus.publisher(self.topic_name(role), topic.message_type)
+        return self._own(self.bus.publisher(self.topic_name(role), topic.message_type))
 
     def subscribe(self, role: str, handler: Callable[[Any], None], depth: int = 100) -> None:
         """Call ``handler(msg)`` on the executor for each message of input ``role``.
@@ -224,7 +227,7 @@ class Service(Generic[C]):
         if period_s <= 0:
             raise ValueError("timer period must be positive")
         clk = self.clock if clock is None or clock is self.clock.source else self._wall
-        period_ns = int(round(period_s * 1e9))
+        period_ns = round(period_s * 1e9)
         start = clk.now_ns() if not isinstance(clk, SimClock) or clk.started else 0
         t = _Timer(start + period_ns, next(self._timer_seq), period_ns, callback, clk,
                    name or getattr(callback, "__name__", "timer"))
@@ -245,6 +248,10 @@ class Service(Generic[C]):
         self._queue.put(_STOP)
 
     # ------------------------------------------------------------------ runtime
+    def _own(self, handle: H) -> H:
+        self._handles.append(handle)
+        return handle
+
     def _subscribe_key(self, role: str, key: str, codec: _codec.Codec[Any],
                        handler: Callable[[Any], None], depth: int) -> None:
         self._attach(_Subscription(role, key, codec, handler, collections.deque()), depth)
@@ -260,7 +267,7 @@ class Service(Generic[C]):
             sub.pending.append(sample)
             q.put(sub)
 
-        self.bus.subscribe_raw(sub.key, on_sample)
+        self._own(self.bus.subscribe_raw(sub.key, on_sample))
 
     def _dispatch(self, sub: _Subscription) -> None:
         try:
@@ -302,6 +309,13 @@ class Service(Generic[C]):
         Wall and sim timers live in separate heaps: their stamps are not comparable. Sim timers
         are re-examined whenever a clock tick lands on the queue.
         """
+        if isinstance(self.clock, SimClock) and self.clock.jumps != self._seen_jumps:
+            # time jumped back (a looping replay): re-arm sim timers from the new time
+            self._seen_jumps = self.clock.jumps
+            now = self.clock.now_ns()
+            for t in self._sim_timers:
+                t.due_ns = now + t.period_ns
+            heapq.heapify(self._sim_timers)
         for heap in (self._timers, self._sim_timers):
             while heap:
                 t = heap[0]
@@ -336,8 +350,8 @@ class Service(Generic[C]):
 
     def _executor(self) -> None:
         try:
-            self.log._attach(self.bus.publisher(log_topic(self.name).name, LogLine))
-            self._hb_pub = self.bus.publisher(health_topic(self.name).name, Heartbeat)
+            self.log._attach(self._own(self.bus.publisher(log_topic(self.name).name, LogLine)))
+            self._hb_pub = self._own(self.bus.publisher(health_topic(self.name).name, Heartbeat))
             if isinstance(self.clock, SimClock):
                 self.clock.add_listener(lambda _t: self._queue.put(_TICK))
                 self._subscribe_key("clock", self.bus.key(CLOCK.name),
@@ -349,7 +363,7 @@ class Service(Generic[C]):
                        name="heartbeat")
             if self.state is ServiceState.STARTING:
                 self.state = ServiceState.RUNNING
-            self.bus.liveliness_token(alive_key(self.bus.vehicle, self.name))
+            self._token = self.bus.liveliness_token(alive_key(self.bus.vehicle, self.name))
             self._heartbeat(0)
             self._ready.set()
             while not self._stop.is_set():
@@ -363,17 +377,24 @@ class Service(Generic[C]):
                 if isinstance(item, _Subscription):
                     self._dispatch(item)
             self.state = ServiceState.STOPPING
-            try:
+            with contextlib.suppress(Exception):
                 self._heartbeat(0)
-            except Exception:  # noqa: BLE001
-                pass
             self.teardown()
-        except BaseException as exc:  # noqa: BLE001 - reported to the owner via exit_error
+        except BaseException as exc:
             self.exit_error = exc
             self.state = ServiceState.FAILED
             self.last_error = f"{type(exc).__name__}: {exc}"
             logging.getLogger(f"adit.{self.name}").exception("service failed")
         finally:
+            if self._token is not None:  # the service is gone even if the bus stays open
+                with contextlib.suppress(Exception):  # the bus may already be closed
+                    self._token.undeclare()
+                self._token = None
+            # a stopped service leaves nothing declared on a bus that others keep using
+            for handle in reversed(self._handles):
+                with contextlib.suppress(Exception):
+                    handle.undeclare() if hasattr(handle, "undeclare") else handle.close()
+            self._handles.clear()
             self._ready.set()
             self._stopped.set()
 
