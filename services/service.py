@@ -343,6 +343,17 @@ class Service(Generic[C]):
             return None
         return max(0.0, (self._timers[0].due_ns - time.time_ns()) / 1e9)
 
+    def _drain(self, budget_s: float = 1.0) -> None:
+        """Handle the samples that arrived before the stop (a recorder must not lose them)."""
+        deadline = time.monotonic() + budget_s
+        while time.monotonic() < deadline:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return
+            if isinstance(item, _Subscription):
+                self._dispatch(item)
+
     def _heartbeat(self, _t_ns: int) -> None:
         self._hb_pub.publish(Heartbeat(
             t_ns=time.time_ns(), service=self.name, pid=os.getpid(), state=self.state,
@@ -377,6 +388,7 @@ class Service(Generic[C]):
                 if isinstance(item, _Subscription):
                     self._dispatch(item)
             self.state = ServiceState.STOPPING
+            self._drain()
             with contextlib.suppress(Exception):
                 self._heartbeat(0)
             self.teardown()

@@ -53,7 +53,7 @@ def test_chatter_profile_loads():
     assert p.bus.listen == ("tcp/127.0.0.1:0",)
     assert p.clock.source is ClockSource.WALL
     assert p.supervisor.heartbeat_timeout_s == 3.0
-    assert list(p.services) == ["talker", "listener"]
+    assert list(p.services) == ["recorder", "talker", "listener"]
     talker, listener = p.service("talker"), p.service("listener")
     assert talker.service_class is Talker and listener.service_class is Listener
     assert talker.config == TalkerConfig(rate_hz=20.0)
@@ -61,6 +61,7 @@ def test_chatter_profile_loads():
                                            window_s=60.0)
     assert listener.restart == RestartPolicy()
     assert listener.depends_on == ("talker",)
+    assert talker.depends_on == ("recorder",)
     assert talker.clock is ClockSource.WALL
     assert talker.startup_deadline_s == 20.0
     assert dict(talker.topics) == {}
@@ -90,7 +91,7 @@ def test_overrides_apply():
     assert dict(p.overrides) == overrides
     # disabling a service removes it
     p = load_profile(CHATTER, dict([parse_override("services.listener.enabled=false")]))
-    assert list(p.services) == ["talker"]
+    assert list(p.services) == ["recorder", "talker"]
 
 
 def test_override_of_the_wrong_type_fails():

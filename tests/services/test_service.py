@@ -204,7 +204,7 @@ def test_sim_timers_fire_at_period_boundaries_and_skip_missed_periods(bus, start
     assert svc.state is ServiceState.RUNNING
 
 
-def test_time_jumping_back_rearms_sim_timers(bus, start_service, typed_inbox):
+def test_time_jumping_back_rearms_sim_timers(bus, start_service, typed_inbox, wait_until):
     """A looping replay rewinds the clock by more than SimClock.jump_back_ns: timers restart
     from the new time instead of waiting for the old due time."""
     drv = Driver(bus, typed_inbox)
@@ -212,8 +212,10 @@ def test_time_jumping_back_rearms_sim_timers(bus, start_service, typed_inbox):
     for t in (100, 5000):
         drv.step(svc, t * MS)
     svc.fired.clear()
-    drv.step(svc, 10 * MS)  # rewind by 4.99 s
-    assert svc.clock.jumps == 1 and svc.now_ns() == 10 * MS
+    drv.clock.publish(ClockTick(t_ns=10 * MS))  # rewind by 4.99 s
+    wait_until(lambda: svc.clock.jumps == 1, what="the jump back")
+    drv.sync()
+    assert svc.now_ns() == 10 * MS
     for t in (50, 110, 210):
         drv.step(svc, t * MS)
     assert svc.fired == [("fast", 110 * MS), ("fast", 210 * MS), ("slow", 210 * MS)]
