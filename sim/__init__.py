@@ -1,0 +1,1 @@
+"""Simulator: tunnel worlds, PyBullet scene loading and simulated sensors (bus-free core)."""

@@ -1,0 +1,1 @@
+"""Simulated sensors (pure: they take a PyBullet client and a pose, they know no bus)."""

@@ -1,0 +1,341 @@
+"""Ouster-OS0-128-like spinning LiDAR, ray cast with PyBullet (pure: no bus, no clock).
+
+Sensor frame: ``x`` forward, ``y`` left, ``z`` up (right-handed), origin at the optical centre.
+Beam layout: ``channels`` rows with elevations evenly spaced from ``fov_up_deg`` (row 0, top)
+to ``fov_down_deg`` (last row); ``columns`` azimuths ``az_j = -2 pi j / columns`` (column 0
+looks along ``+x``, then clockwise seen from above, like the Ouster's spin). Scans are ``(N, 4)``
+float32 ``x, y, z, intensity`` in the sensor frame [m, m, m, 0..1] with ``N = channels *
+columns`` ordered row-major, so ``scan.reshape(channels, columns, 4)`` is the range image. A beam
+without a return (nothing within range, closer than the minimum range, or dropped out) is a
+row of NaN: the beam layout is kept.
+
+Model: range ``r`` is the first hit of the beam (from the optical centre) + Gaussian noise
+``range_noise_std``; a return is dropped with probability ``dropout_prob``, more at grazing
+incidence. Intensity ``reflectivity * |cos(incidence)| * min(1, (intensity_ref_range / r)²)``
+with a little multiplicative noise, clipped to [0, 1] (a stand-in for Ouster's signal channel).
+All randomness comes from one seeded ``numpy.random.Generator``: same seed, same scans.
+
+PyBullet 3.2.7 trap (field notes): ``rayTestBatch`` accepts at most
+``MAX_RAY_INTERSECTION_BATCH_SIZE - 1 = 16383`` rays; exactly 16384 numpy rays silently return
+an empty tuple and 16384 list rays silently drop the last. Rays are therefore cast in chunks of
+at most :data:`MAX_RAYS_PER_BATCH` and every chunk's result length is checked
+(:class:`RayBatchError` otherwise, also under ``python -O``).
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, replace
+from operator import itemgetter
+
+import numpy as np
+import pybullet as p
+from numpy.typing import ArrayLike, NDArray
+
+MAX_RAYS_PER_BATCH = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
+"""Largest ``rayTestBatch`` that PyBullet 3.2.7 answers completely (16383)."""
+
+__all__ = [
+    "MAX_RAYS_PER_BATCH",
+    "Lidar",
+    "LidarConfig",
+    "LidarReturns",
+    "RayBatchError",
+    "RayHits",
+    "beam_directions",
+    "cast_rays",
+    "chunk_bounds",
+    "quat_to_matrix",
+]
+
+
+# Fields of one rayTestBatch result: (objectUniqueId, linkIndex, hitFraction, hitPosition,
+# hitNormal).
+_ID, _FRACTION, _NORMAL = itemgetter(0), itemgetter(2), itemgetter(4)
+
+
+class RayBatchError(AssertionError):
+    """``rayTestBatch`` returned a different number of results than rays were sent."""
+
+
+@dataclass(frozen=True)
+class LidarConfig:
+    """Sensor parameters (defaults: Ouster OS0-128, 1024 columns at 10 Hz).
+
+    * ``channels`` (128, 64, 32 or any >= 2) x ``columns`` (512, 1024, 2048 or any >= 4),
+      ``rate_hz`` spin rate [Hz];
+    * ``fov_up_deg`` / ``fov_down_deg`` elevation of the top / bottom beam [deg];
+    * ``min_range`` / ``max_range`` [m]: returns outside are dropped;
+    * ``range_noise_std`` Gaussian range noise [m] (the OS0's +-1-3 cm);
+    * ``dropout_prob`` random no-return probability; ``grazing_dropout_prob`` extra probability
+      reached at 90 deg incidence, ramping up from 75 deg;
+    * ``reflectivity`` [0, 1] of the lining, ``intensity_ref_range`` [m] beyond which intensity
+      falls as 1/r², ``intensity_noise`` relative (multiplicative) intensity noise.
+    """
+
+    channels: int = 128
+    columns: int = 1024
+    rate_hz: float = 10.0
+    fov_up_deg: float = 45.0
+    fov_down_deg: float = -45.0
+    min_range: float = 0.5
+    max_range: float = 75.0
+    range_noise_std: float = 0.02
+    dropout_prob: float = 0.005
+    grazing_dropout_prob: float = 0.3
+    reflectivity: float = 0.6
+    intensity_ref_range: float = 5.0
+    intensity_noise: float = 0.03
+
+    def __post_init__(self) -> None:
+        if self.channels < 2 or self.columns < 4:
+            raise ValueError(
+                f"need channels >= 2 and columns >= 4, got {self.channels}, {self.columns}"
+            )
+        if not -90.0 <= self.fov_down_deg < self.fov_up_deg <= 90.0:
+            raise ValueError("need -90 <= fov_down_deg < fov_up_deg <= 90")
+        if not 0.0 <= self.min_range < self.max_range:
+            raise ValueError("need 0 <= min_range < max_range")
+        if self.range_noise_std < 0 or not 0.0 <= self.dropout_prob <= 1.0:
+            raise ValueError("need range_noise_std >= 0 and 0 <= dropout_prob <= 1")
+        if self.rate_hz <= 0:
+            raise ValueError("rate_hz must be > 0")
+
+    @classmethod
+    def os0_128(cls, **overrides) -> LidarConfig:
+        """Ouster OS0-128 at 1024 x 10 Hz (the paper's sensor)."""
+        return cls(**overrides)
+
+    def with_resolution(self, channels: int, columns: int) -> LidarConfig:
+        """Same sensor with another beam layout (e.g. 64 x 512, 32 x 512)."""
+        return replace(self, channels=channels, columns=columns)
+
+    def noiseless(self) -> LidarConfig:
+        """Same sensor without range noise, dropouts or intensity noise."""
+        return replace(
+            self,
+            range_noise_std=0.0,
+            dropout_prob=0.0,
+            grazing_dropout_prob=0.0,
+            intensity_noise=0.0,
+        )
+
+    @property
+    def n_rays(self) -> int:
+        return self.channels * self.columns
+
+    @property
+    def scan_period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    def elevations_rad(self) -> NDArray[np.float64]:
+        """Beam elevations ``(channels,)`` [rad], row 0 the top."""
+        return np.deg2rad(np.linspace(self.fov_up_deg, self.fov_down_deg, self.channels))
+
+    def azimuths_rad(self) -> NDArray[np.float64]:
+        """Column azimuths ``(columns,)`` [rad], ``-2 pi j / columns``."""
+        return -2.0 * np.pi * np.arange(self.columns) / self.columns
+
+    def column_times_s(self) -> NDArray[np.float64]:
+        """Firing time of each column ``(columns,)`` [s] after the scan start."""
+        return np.arange(self.columns) * (self.scan_period_s / self.columns)
+
+
+def beam_directions(config: LidarConfig) -> NDArray[np.float64]:
+    """Unit beam directions ``(channels * columns, 3)`` in the sensor frame, row-major."""
+    el, az = np.meshgrid(config.elevations_rad(), config.azimuths_rad(), indexing="ij")
+    d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
+    return np.ascontiguousarray(d.reshape(-1, 3))
+
+
+def quat_to_matrix(q_xyzw: ArrayLike) -> NDArray[np.float64]:
+    """Rotation matrix ``(3, 3)`` of a quaternion ``(x, y, z, w)`` (normalised here)."""
+    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def chunk_bounds(n: int, max_batch: int = MAX_RAYS_PER_BATCH) -> list[tuple[int, int]]:
+    """Split ``n`` rays into ``ceil(n / max_batch)`` near-equal ``[start, stop)`` chunks, each
+    at most ``max_batch`` (<= 16383) long — e.g. 131072 rays -> 9 chunks of 14563-14564."""
+    if not 1 <= max_batch <= MAX_RAYS_PER_BATCH:
+        raise ValueError(f"max_batch must be in 1..{MAX_RAYS_PER_BATCH}, got {max_batch}")
+    if n <= 0:
+        return []
+    k = -(-n // max_batch)
+    edges = np.linspace(0, n, k + 1).round().astype(int)
+    return list(itertools.pairwise(edges.tolist()))
+
+
+@dataclass(frozen=True)
+class RayHits:
+    """Raw ray-cast results for ``N`` rays: hit ``fractions (N,)`` of the ray length (1.0 on a
+    miss), ``body_ids (N,)`` (-1 on a miss) and world ``normals (N, 3)`` (0 on a miss)."""
+
+    fractions: NDArray[np.float64]
+    body_ids: NDArray[np.int64]
+    normals: NDArray[np.float64]
+
+    @property
+    def hit(self) -> NDArray[np.bool_]:
+        return self.body_ids >= 0
+
+
+def cast_rays(
+    client: int,
+    origins: ArrayLike,
+    ends: ArrayLike,
+    *,
+    max_batch: int = MAX_RAYS_PER_BATCH,
+) -> RayHits:
+    """Cast rays ``origins -> ends`` (``(N, 3)`` each, or a ``(3,)`` origin for all) [m, world]
+    with ``p.rayTestBatch`` in chunks of at most ``max_batch`` numpy rays.
+
+    Raises :class:`RayBatchError` when PyBullet answers a chunk with a different number of
+    results than rays (the 16384 trap).
+    """
+    ends = np.ascontiguousarray(ends, dtype=np.float64).reshape(-1, 3)
+    n = len(ends)
+    org = np.asarray(origins, dtype=np.float64)
+    origins = (
+        np.ascontiguousarray(np.broadcast_to(org, (n, 3)))
+        if org.ndim == 1
+        else np.ascontiguousarray(org.reshape(-1, 3))
+    )
+    if len(origins) != n:
+        raise ValueError(f"{len(origins)} ray origins for {n} ray ends")
+    fractions = np.empty(n)
+    ids = np.empty(n, dtype=np.int64)
+    normals = np.empty((n, 3))
+    for a, b in chunk_bounds(n, max_batch):
+        res = p.rayTestBatch(origins[a:b], ends[a:b], physicsClientId=client)
+        if len(res) != b - a:
+            raise RayBatchError(
+                f"rayTestBatch returned {len(res)} results for {b - a} rays (chunk {a}:{b})"
+            )
+        m = b - a
+        ids[a:b] = np.fromiter(map(_ID, res), dtype=np.int64, count=m)
+        fractions[a:b] = np.fromiter(map(_FRACTION, res), dtype=np.float64, count=m)
+        normals[a:b] = np.fromiter(
+            itertools.chain.from_iterable(map(_NORMAL, res)), dtype=np.float64, count=3 * m
+        ).reshape(m, 3)
+    return RayHits(fractions, ids, normals)
+
+
+@dataclass(frozen=True)
+class LidarReturns:
+    """A scan with its by-products, all ``(N, ...)`` in beam order.
+
+    ``xyzi (N, 4)`` float32 as :meth:`Lidar.scan`; ``ranges (N,)`` noisy range [m] (NaN: no
+    return); ``true_ranges (N,)`` noiseless first-hit range [m] (NaN: nothing within
+    ``max_range``); ``valid (N,)``; ``incidence_cos (N,)`` |cos| of the incidence angle;
+    ``body_ids (N,)`` hit body (-1: none).
+    """
+
+    xyzi: NDArray[np.float32]
+    ranges: NDArray[np.float64]
+    true_ranges: NDArray[np.float64]
+    valid: NDArray[np.bool_]
+    incidence_cos: NDArray[np.float64]
+    body_ids: NDArray[np.int64]
+
+
+class Lidar:
+    """Ray-cast LiDAR bound to a PyBullet client.
+
+    ``client``: PyBullet client id; ``config``: :class:`LidarConfig`; ``seed`` or ``rng``: the
+    noise generator (``rng`` wins; default ``seed=0``). Each scan draws the same number of
+    random numbers whatever it hits, so a sequence of scans is reproducible from the seed.
+    """
+
+    def __init__(
+        self,
+        client: int,
+        config: LidarConfig | None = None,
+        *,
+        seed: int | None = 0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.client = client
+        self.config = config if config is not None else LidarConfig()
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        self._dirs = beam_directions(self.config)
+
+    @property
+    def directions(self) -> NDArray[np.float64]:
+        """Unit beam directions ``(N, 3)`` in the sensor frame (read-only view)."""
+        v = self._dirs.view()
+        v.flags.writeable = False
+        return v
+
+    def scan(self, position: ArrayLike, orientation_xyzw: ArrayLike) -> NDArray[np.float32]:
+        """One sweep from a sensor pose in the world frame: ``position (3,)`` [m] and
+        ``orientation_xyzw (4,)`` (sensor-to-world rotation). Returns ``(N, 4)`` float32
+        ``x, y, z, intensity`` in the **sensor** frame; NaN rows for beams without a return."""
+        return self.scan_returns(position, orientation_xyzw).xyzi
+
+    def scan_returns(self, position: ArrayLike, orientation_xyzw: ArrayLike) -> LidarReturns:
+        """Like :meth:`scan`, with ranges, validity, incidence and hit bodies."""
+        cfg = self.config
+        pos = np.asarray(position, dtype=np.float64).reshape(3)
+        rot = quat_to_matrix(orientation_xyzw)
+        dirs_w = self._dirs @ rot.T
+        hits = cast_rays(self.client, pos, pos + dirs_w * cfg.max_range)
+        n = len(dirs_w)
+        # Random draws first, in a fixed order and amount (determinism).
+        noise = self.rng.standard_normal(n)
+        drop_u = self.rng.random(n)
+        inten_noise = self.rng.standard_normal(n)
+        true_r = np.where(hits.hit, hits.fractions * cfg.max_range, np.nan)
+        cos_inc = np.abs(np.einsum("ij,ij->i", hits.normals, dirs_w))
+        graze = np.clip((np.cos(np.deg2rad(75.0)) - cos_inc) / np.cos(np.deg2rad(75.0)), 0, 1)
+        p_drop = cfg.dropout_prob + cfg.grazing_dropout_prob * graze
+        r = true_r + cfg.range_noise_std * noise
+        with np.errstate(invalid="ignore"):
+            valid = hits.hit & (true_r >= cfg.min_range) & (r <= cfg.max_range) & (drop_u >= p_drop)
+        r = np.where(valid, r, np.nan)
+        falloff = np.minimum(1.0, (cfg.intensity_ref_range / np.where(valid, r, 1.0)) ** 2)
+        inten = cfg.reflectivity * cos_inc * falloff * (1.0 + cfg.intensity_noise * inten_noise)
+        inten = np.where(valid, np.clip(inten, 0.0, 1.0), np.nan)
+        xyzi = np.empty((n, 4), dtype=np.float32)
+        xyzi[:, :3] = self._dirs * r[:, None]
+        xyzi[:, 3] = inten
+        return LidarReturns(
+            xyzi, r, true_r, valid, np.where(hits.hit, cos_inc, np.nan), hits.body_ids
+        )
+
+
+def _benchmark() -> None:  # pragma: no cover - manual tool: python -m sim.sensors.lidar
+    import time
+
+    from sim.pybullet_world import connect_direct, load_tunnel_into_pybullet
+    from sim.worlds.tunnel import highway_tunnel, mine_drift
+
+    for tunnel in (highway_tunnel(200.0), highway_tunnel(3000.0), mine_drift(0)):
+        cid = connect_direct()
+        load_tunnel_into_pybullet(tunnel, cid, textures=False)
+        lidar = Lidar(cid)
+        pos = tunnel.axis_point(100.0)
+        lidar.scan(pos, [0, 0, 0, 1])
+        times = []
+        for _ in range(10):
+            t0 = time.perf_counter()
+            lidar.scan(pos, [0, 0, 0, 1])
+            times.append(time.perf_counter() - t0)
+        best, med = min(times), float(np.median(times))
+        n = lidar.config.n_rays
+        print(
+            f"{tunnel.name:>10} {tunnel.length:6.0f} m {tunnel.mesh.n_faces:7d} faces: scan "
+            f"{n} rays best {best * 1e3:.0f} ms, median {med * 1e3:.0f} ms "
+            f"({n / best / 1e6:.2f} M rays/s best)"
+        )
+        p.disconnect(cid)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _benchmark()

@@ -1,0 +1,1 @@
+"""Tunnel worlds: cross-section profiles, swept tunnel meshes, procedural textures, mesh I/O."""

@@ -1,0 +1,407 @@
+"""Tunnel cross-section profiles: closed (y, z) polylines in the section frame.
+
+Section frame (all profiles): ``y`` is lateral, positive to the left of the direction of travel,
+``z`` is up, both in metres; the origin is the road (floor) centre, so the road surface is
+``z = 0``. A profile is a *closed* polygon stored without repeating its first vertex, ordered
+counter-clockwise in the (y, z) plane (positive shoelace area). The generators below start at
+the road centre ``(0, 0)`` and run right along the road first, so vertex 0 (the texture seam)
+lies on the floor.
+
+Highway profile (:func:`highway_profile`): the paper's road tunnel (São Sebastião, Brazil) is
+"roughly 12 m in width and 7 m in height" with a designed cross-section of **70.72 m²**. It is
+modelled as a flat road of width ``W = 12 m`` between two vertical sidewalls of height ``h``,
+closed by a semi-elliptical arch with semi-axes ``a = W/2 = 6 m`` (horizontal) and
+``b = H - h`` (vertical), crown height ``H = 7 m``. The arch is tangent to the walls at the
+springline, so the lining has no kink. The arch is discretised with ``n`` chords at uniform
+parametric angle, so the polygon area is exactly
+
+    A(h) = W h + (a b / 2) n sin(pi / n),  b = H - h,
+
+(an inscribed n-gon of a semicircle scaled affinely), and solving for the area gives
+
+    h = (A - k H) / (W - k),  k = (a / 2) n sin(pi / n).
+
+With ``n = 64``: ``h = 1.8508 m`` (springline), ``b = 5.1492 m``; the polygon area equals 70.72 m²
+to floating-point precision. Extra vertices on the road and walls (for mesh resolution) are
+collinear and leave the area unchanged.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+DESIGN_AREA_M2 = 70.72
+"""Designed cross-section area of the paper's highway tunnel [m²]."""
+HIGHWAY_WIDTH_M = 12.0
+"""Road width = tunnel width between the sidewalls [m]."""
+HIGHWAY_HEIGHT_M = 7.0
+"""Crown height above the road [m]."""
+HIGHWAY_ARCH_SEGMENTS = 64
+"""Number of chords discretising the highway arch."""
+
+__all__ = [
+    "DESIGN_AREA_M2",
+    "HIGHWAY_ARCH_SEGMENTS",
+    "HIGHWAY_HEIGHT_M",
+    "HIGHWAY_WIDTH_M",
+    "Profile",
+    "arched_profile",
+    "arched_profile_area",
+    "arched_profile_points",
+    "highway_profile",
+    "highway_wall_height",
+    "point_polyline_distance",
+    "polygon_area",
+    "polygon_centroid",
+    "polyline_cumulative_length",
+    "profiles_same_layout",
+    "resample_closed",
+    "sample_closed",
+]
+
+
+# ------------------------------------------------------------------------------ polygon helpers
+
+
+def _as_polygon(points: ArrayLike) -> NDArray[np.float64]:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"a polygon must be an (M, 2) array of (y, z), got shape {pts.shape}")
+    if len(pts) >= 2 and np.array_equal(pts[0], pts[-1]):
+        pts = pts[:-1]
+    if len(pts) < 3:
+        raise ValueError(f"a polygon needs at least 3 distinct vertices, got {len(pts)}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("polygon vertices must be finite")
+    return pts
+
+
+def polygon_area(points: ArrayLike) -> float:
+    """Signed shoelace area [m²] of a closed polygon ``(M, 2)``; positive when counter-clockwise.
+
+    A repeated closing vertex is allowed and ignored.
+    """
+    pts = _as_polygon(points)
+    y, z = pts[:, 0], pts[:, 1]
+    # Shift to the first vertex: same area, less cancellation far from the origin.
+    y = y - y[0]
+    z = z - z[0]
+    return 0.5 * float(np.dot(y, np.roll(z, -1)) - np.dot(z, np.roll(y, -1)))
+
+
+def polygon_centroid(points: ArrayLike) -> NDArray[np.float64]:
+    """Area centroid ``(2,)`` [m] of a closed, non-degenerate polygon ``(M, 2)``."""
+    pts = _as_polygon(points)
+    o = pts[0]
+    d = pts - o
+    y0, z0 = d[:, 0], d[:, 1]
+    y1, z1 = np.roll(y0, -1), np.roll(z0, -1)
+    cross = y0 * z1 - y1 * z0
+    a = 0.5 * cross.sum()
+    if abs(a) < 1e-12:
+        raise ValueError("degenerate polygon (zero area) has no centroid")
+    cy = ((y0 + y1) * cross).sum() / (6.0 * a)
+    cz = ((z0 + z1) * cross).sum() / (6.0 * a)
+    return np.array([cy, cz]) + o
+
+
+def polyline_cumulative_length(points: ArrayLike, closed: bool = True) -> NDArray[np.float64]:
+    """Cumulative arc length [m] at each vertex of a polyline ``(M, 2)`` (or ``(M, 3)``).
+
+    Returns ``(M + 1,)`` for a closed polyline (the last entry is the perimeter, back at vertex 0)
+    and ``(M,)`` for an open one; the first entry is 0.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if closed:
+        pts = np.vstack([pts, pts[:1]])
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def resample_closed(points: ArrayLike, max_spacing: float) -> NDArray[np.float64]:
+    """Subdivide every edge of a closed polygon so no edge is longer than ``max_spacing`` [m].
+
+    All original vertices are kept and the new ones lie on the original edges, so the area and
+    the shape are unchanged. Returns ``(M', 2)``.
+    """
+    if max_spacing <= 0:
+        raise ValueError(f"max_spacing must be > 0, got {max_spacing}")
+    pts = _as_polygon(points)
+    nxt = np.roll(pts, -1, axis=0)
+    out = []
+    for p0, p1 in zip(pts, nxt, strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(p1 - p0) / max_spacing - 1e-9)))
+        t = np.arange(n)[:, None] / n
+        out.append(p0 + t * (p1 - p0))
+    return np.vstack(out)
+
+
+def sample_closed(points: ArrayLike, n: int, start: float = 0.0) -> NDArray[np.float64]:
+    """``n`` points ``(n, 2)`` equally spaced in arc length along a closed polygon.
+
+    ``start`` is the arc-length fraction [0, 1) of the first sample (0 = vertex 0). The samples
+    lie on the boundary but corners are generally cut, so the area of the result is slightly
+    smaller than the original's; use :func:`resample_closed` to densify without changing it.
+    """
+    if n < 3:
+        raise ValueError(f"need n >= 3 samples, got {n}")
+    pts = _as_polygon(points)
+    cum = polyline_cumulative_length(pts, closed=True)
+    closed = np.vstack([pts, pts[:1]])
+    t = ((start + np.arange(n) / n) % 1.0) * cum[-1]
+    y = np.interp(t, cum, closed[:, 0])
+    z = np.interp(t, cum, closed[:, 1])
+    return np.column_stack([y, z])
+
+
+def point_polyline_distance(
+    points: ArrayLike, polyline: ArrayLike, closed: bool = True, chunk: int = 8192
+) -> NDArray[np.float64]:
+    """Unsigned Euclidean distance [m] from each point ``(N, 2)`` to a polyline ``(M, 2)``.
+
+    Exact point-to-segment distance (not to vertices). ``closed`` adds the edge from the last
+    vertex back to the first. Works in chunks of ``chunk`` points to bound memory. Returns
+    ``(N,)``.
+    """
+    q = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    poly = np.asarray(polyline, dtype=np.float64)
+    a = poly if closed else poly[:-1]
+    b = np.roll(poly, -1, axis=0) if closed else poly[1:]
+    ab = b - a
+    ab2 = np.maximum((ab * ab).sum(axis=1), 1e-300)
+    out = np.empty(len(q))
+    for i in range(0, len(q), chunk):
+        qq = q[i : i + chunk, None, :]
+        t = np.clip(((qq - a) * ab).sum(axis=2) / ab2, 0.0, 1.0)
+        d = qq - (a + t[..., None] * ab)
+        out[i : i + chunk] = np.sqrt((d * d).sum(axis=2).min(axis=1))
+    return out
+
+
+def _point_in_polygon(points: NDArray[np.float64], poly: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Even-odd rule point-in-polygon test for ``(N, 2)`` points."""
+    y, z = points[:, 0:1], points[:, 1:2]
+    y0, z0 = poly[:, 0], poly[:, 1]
+    y1, z1 = np.roll(y0, -1), np.roll(z0, -1)
+    straddle = (z0 > z) != (z1 > z)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        y_cross = y0 + (z - z0) * (y1 - y0) / (z1 - z0)
+    return (straddle & (y < y_cross)).sum(axis=1) % 2 == 1
+
+
+# ------------------------------------------------------------------------------ Profile
+
+
+@dataclass(frozen=True, eq=False)
+class Profile:
+    """A closed cross-section polygon in the section frame (see module docstring).
+
+    ``points``: ``(M, 2)`` float64 ``(y, z)`` [m], counter-clockwise, first vertex not repeated.
+    A clockwise input is reversed (keeping vertex 0 first); a repeated closing vertex is dropped.
+    The array is stored read-only.
+    """
+
+    points: NDArray[np.float64]
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        pts = _as_polygon(self.points).copy()
+        if polygon_area(pts) < 0:
+            pts = np.vstack([pts[:1], pts[:0:-1]])
+        pts.setflags(write=False)
+        object.__setattr__(self, "points", pts)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def area(self) -> float:
+        """Polygon area [m²] (shoelace)."""
+        return polygon_area(self.points)
+
+    @property
+    def perimeter(self) -> float:
+        """Closed polygon perimeter [m]."""
+        return float(polyline_cumulative_length(self.points)[-1])
+
+    @property
+    def centroid(self) -> NDArray[np.float64]:
+        """Area centroid ``(2,)`` (y, z) [m]."""
+        return polygon_centroid(self.points)
+
+    @property
+    def boundary_centroid(self) -> NDArray[np.float64]:
+        """Centroid ``(2,)`` (y, z) [m] of the boundary line (length-weighted edge midpoints):
+        where the surface centroid of a slice of the swept mesh lies."""
+        q = np.roll(self.points, -1, axis=0)
+        w = np.linalg.norm(q - self.points, axis=1)
+        return ((self.points + q) * 0.5 * w[:, None]).sum(axis=0) / w.sum()
+
+    @property
+    def width(self) -> float:
+        """Maximum lateral extent [m]."""
+        return float(np.ptp(self.points[:, 0]))
+
+    @property
+    def height(self) -> float:
+        """Vertical extent [m] (crown above the lowest point)."""
+        return float(np.ptp(self.points[:, 1]))
+
+    def arc_fractions(self) -> NDArray[np.float64]:
+        """Arc-length fraction ``(M + 1,)`` in [0, 1] of each vertex, plus 1.0 back at vertex 0."""
+        cum = polyline_cumulative_length(self.points)
+        return cum / cum[-1]
+
+    def resampled(self, max_spacing: float) -> Profile:
+        """Same shape, edges subdivided to at most ``max_spacing`` [m] (area unchanged)."""
+        return Profile(resample_closed(self.points, max_spacing), self.name)
+
+    def sampled(self, n: int) -> Profile:
+        """``n`` vertices equally spaced in arc length (corners may be cut slightly)."""
+        return Profile(sample_closed(self.points, n), self.name)
+
+    def distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Distance [m] from points ``(N, 2)`` (y, z) to the profile boundary, ``(N,)``."""
+        return point_polyline_distance(points, self.points, closed=True)
+
+    def signed_distance(self, points: ArrayLike) -> NDArray[np.float64]:
+        """Signed distance [m] to the boundary, positive inside the tunnel, ``(N,)``."""
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        d = self.distance(q)
+        return np.where(_point_in_polygon(q, self.points), d, -d)
+
+    def contains(self, points: ArrayLike) -> NDArray[np.bool_]:
+        """Whether each point ``(N, 2)`` lies inside the profile, ``(N,)``."""
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+        return _point_in_polygon(q, self.points)
+
+    def inward_normals(self) -> NDArray[np.float64]:
+        """Unit normal ``(M, 2)`` of each edge ``i -> i+1``, pointing into the polygon."""
+        e = np.roll(self.points, -1, axis=0) - self.points
+        n = np.column_stack([-e[:, 1], e[:, 0]])  # left of a CCW edge = inside
+        return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict: ``{"name", "area_m2", "points": [[y, z], ...]}``."""
+        return {
+            "name": self.name,
+            "area_m2": round(self.area, 6),
+            "points": [[float(y), float(z)] for y, z in self.points],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Profile:
+        """Inverse of :meth:`to_dict` (``area_m2`` is ignored and recomputed)."""
+        return cls(np.asarray(d["points"], dtype=np.float64), str(d.get("name", "")))
+
+
+# ------------------------------------------------------------------------------ generators
+
+
+def arched_profile_points(
+    width: float,
+    wall_height: float,
+    arch_rise: float,
+    *,
+    n_road: int = 24,
+    n_wall: int = 4,
+    n_arch: int = 64,
+) -> NDArray[np.float64]:
+    """Vertices ``(n_road + 2 n_wall + n_arch, 2)`` of a flat-road, wall + semi-ellipse profile.
+
+    Flat road ``z = 0`` from ``y = -width/2`` to ``+width/2`` split in ``n_road`` (even) pieces,
+    vertical walls of ``wall_height`` split in ``n_wall`` pieces, and a semi-elliptical arch
+    (semi-axes ``width/2`` by ``arch_rise``, centred at ``(0, wall_height)``) with ``n_arch``
+    chords at uniform parametric angle. Counter-clockwise, vertex 0 = road centre ``(0, 0)``.
+    The vertex count depends only on the counts, so sections with different dimensions can be
+    swept into one mesh.
+    """
+    if width <= 0 or arch_rise <= 0 or wall_height < 0:
+        raise ValueError(
+            f"need width > 0, arch_rise > 0, wall_height >= 0 (got {width}, {arch_rise}, "
+            f"{wall_height})"
+        )
+    if n_road < 2 or n_road % 2 or n_arch < 2 or n_wall < 1:
+        raise ValueError("need an even n_road >= 2, n_arch >= 2 and n_wall >= 1")
+    a, h, b = width / 2.0, wall_height, arch_rise
+    half = n_road // 2
+    road_r = np.column_stack([np.arange(half) * a / half, np.zeros(half)])
+    wall_r = np.column_stack([np.full(n_wall, a), np.arange(n_wall) * h / n_wall])
+    t = np.arange(n_arch) * np.pi / n_arch
+    arch = np.column_stack([a * np.cos(t), h + b * np.sin(t)])
+    wall_l = np.column_stack([np.full(n_wall, -a), h - np.arange(n_wall) * h / n_wall])
+    road_l = np.column_stack([-a + np.arange(half) * a / half, np.zeros(half)])
+    return np.vstack([road_r, wall_r, arch, wall_l, road_l])
+
+
+def arched_profile(
+    width: float,
+    wall_height: float,
+    arch_rise: float,
+    *,
+    n_road: int = 24,
+    n_wall: int = 4,
+    n_arch: int = 64,
+    name: str = "arched",
+) -> Profile:
+    """:class:`Profile` of :func:`arched_profile_points` (same parameters)."""
+    pts = arched_profile_points(
+        width, wall_height, arch_rise, n_road=n_road, n_wall=n_wall, n_arch=n_arch
+    )
+    return Profile(pts, name)
+
+
+def arched_profile_area(width: float, wall_height: float, arch_rise: float, n_arch: int) -> float:
+    """Exact area [m²] of the discretised arched polygon: ``W h + (W/2) b n sin(pi/n) / 2``."""
+    return width * wall_height + 0.5 * (width / 2.0) * arch_rise * n_arch * np.sin(np.pi / n_arch)
+
+
+def highway_wall_height(
+    area: float = DESIGN_AREA_M2,
+    width: float = HIGHWAY_WIDTH_M,
+    height: float = HIGHWAY_HEIGHT_M,
+    n_arch: int = HIGHWAY_ARCH_SEGMENTS,
+) -> float:
+    """Sidewall (springline) height [m] giving the discretised profile exactly ``area`` [m²].
+
+    Closed form ``h = (A - k H) / (W - k)`` with ``k = (W/4) n sin(pi/n)``; raises
+    ``ValueError`` when no ``0 < h < H`` exists for the requested area.
+    """
+    k = 0.25 * width * n_arch * np.sin(np.pi / n_arch)
+    h = (area - k * height) / (width - k)
+    if not 0.0 < h < height:
+        raise ValueError(
+            f"no wall height in (0, {height}) gives {area} m² with width {width} m "
+            f"(range {k * height:.2f}..{width * height:.2f} m²)"
+        )
+    return float(h)
+
+
+def highway_profile(
+    area: float = DESIGN_AREA_M2,
+    width: float = HIGHWAY_WIDTH_M,
+    height: float = HIGHWAY_HEIGHT_M,
+    *,
+    n_arch: int = HIGHWAY_ARCH_SEGMENTS,
+    n_road: int = 24,
+    n_wall: int = 4,
+) -> Profile:
+    """The highway tunnel design profile (see module docstring): 12 m x 7 m, 70.72 m².
+
+    Flat road of ``width`` [m], vertical sidewalls of :func:`highway_wall_height`, semi-elliptical
+    arch to ``height`` [m]. Defaults: 96 vertices (24 road pieces of 0.5 m, 4 per wall, 64 arch
+    chords), area 70.72 m², springline 1.8508 m, arch semi-axes 6 m x 5.1492 m.
+    """
+    h = highway_wall_height(area, width, height, n_arch)
+    return arched_profile(
+        width, h, height - h, n_road=n_road, n_wall=n_wall, n_arch=n_arch, name="highway"
+    )
+
+
+def profiles_same_layout(profiles: Sequence[Profile]) -> bool:
+    """True when all profiles have the same vertex count (so they can be interpolated/swept)."""
+    return len({len(p) for p in profiles}) <= 1

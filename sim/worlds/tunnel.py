@@ -1,0 +1,1025 @@
+"""Tunnel worlds: centreline, per-station design profiles, swept inward-facing mesh, I/O.
+
+Frames and units (metres, radians):
+
+* **World frame**: ``x`` along the tunnel axis (the entrance is at ``x = 0`` and the tunnel
+  starts heading ``+x``), ``y`` left, ``z`` up; the road surface at the entrance is ``z = 0``.
+* **Centreline** (alignment): the road-centre reference line, parametrised by the *station*
+  ``s`` = 3D arc length from the entrance [m]. At each station a right-handed tangent frame
+  ``R = [T, L, U]`` (columns): ``T`` the unit tangent (heading ``psi`` from ``+x``
+  counter-clockwise, pitch ``theta`` positive when climbing), ``L = (-sin psi, cos psi, 0)`` the
+  horizontal left normal and ``U = T x L`` the section "up".
+* **Section frame** at station ``s``: the plane through the centreline point normal to ``T``;
+  a profile point ``(y, z)`` maps to ``P(s) + y L(s) + z U(s)``. Profiles have their origin at
+  the road centre (see :mod:`sim.worlds.profiles`), so the centreline lies on the road surface;
+  the geometric centre of the section (profile centroid) is the *axis* (:meth:`Tunnel.axis_point`).
+
+The swept mesh (:func:`sweep_mesh`) is wound **inward**: every face normal points into the tube
+(needed by PyBullet's renderer, whose camera is inside). Its vertices are arranged in rings of
+``M + 1`` vertices (profile vertex 0 repeated as the texture seam).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+from sim.worlds.errors import MalformedWorldFileError, check_readable
+from sim.worlds.meshio import TriangleMesh, read_mesh, write_obj, write_ply
+from sim.worlds.profiles import (
+    Profile,
+    arched_profile_points,
+    highway_profile,
+    polyline_cumulative_length,
+)
+from sim.worlds.texture import cylindrical_uv, swept_uv
+
+MIN_LENGTH_M = 50.0
+"""Shortest tunnel accepted [m]."""
+MAX_LENGTH_M = 3000.0
+"""Longest tunnel accepted [m] (the paper's highway tunnel is ~3.0 km)."""
+
+__all__ = [
+    "MAX_LENGTH_M",
+    "MIN_LENGTH_M",
+    "Centreline",
+    "ProfileTable",
+    "Segment",
+    "Tunnel",
+    "estimate_centreline",
+    "export_ground_truth",
+    "highway_tunnel",
+    "load_tunnel",
+    "mine_drift",
+    "read_centreline_file",
+    "read_profile_file",
+    "sweep_mesh",
+]
+
+
+# ------------------------------------------------------------------------------ centreline
+
+
+def _frame_vectors(
+    headings: NDArray[np.float64], pitches: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    cp, sp = np.cos(pitches), np.sin(pitches)
+    ch, sh = np.cos(headings), np.sin(headings)
+    t = np.stack([cp * ch, cp * sh, sp], axis=-1)
+    left = np.stack([-sh, ch, np.zeros_like(ch)], axis=-1)
+    up = np.stack([-sp * ch, -sp * sh, cp], axis=-1)
+    return t, left, up
+
+
+@dataclass(frozen=True, eq=False)
+class Centreline:
+    """Sampled alignment: stations ``(K,)`` [m], points ``(K, 3)`` [m, world], headings and
+    pitches ``(K,)`` [rad]. Between samples points are interpolated linearly (chords) and the
+    frame from the interpolated heading/pitch; beyond the ends the line continues straight.
+    Arrays are stored read-only.
+    """
+
+    stations: NDArray[np.float64]
+    points: NDArray[np.float64]
+    headings: NDArray[np.float64]
+    pitches: NDArray[np.float64]
+    _tree: cKDTree = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.stations, dtype=np.float64).ravel().copy()
+        p = np.asarray(self.points, dtype=np.float64).reshape(-1, 3).copy()
+        h = np.unwrap(np.asarray(self.headings, dtype=np.float64).ravel())
+        th = np.asarray(self.pitches, dtype=np.float64).ravel().copy()
+        if not (len(s) == len(p) == len(h) == len(th)) or len(s) < 2:
+            raise ValueError("centreline needs >= 2 samples with matching array lengths")
+        if not np.all(np.diff(s) > 0):
+            raise ValueError("centreline stations must be strictly increasing")
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(h)) and np.all(np.isfinite(th))):
+            raise ValueError("centreline samples must be finite")
+        for name, arr in (("stations", s), ("points", p), ("headings", h), ("pitches", th)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(self, "_tree", cKDTree(p))
+
+    # -- construction
+
+    @classmethod
+    def from_heading_pitch(
+        cls,
+        stations: ArrayLike,
+        headings: ArrayLike,
+        pitches: ArrayLike,
+        origin: ArrayLike = (0.0, 0.0, 0.0),
+    ) -> Centreline:
+        """Integrate the tangent ``T(psi, theta)`` over stations (trapezoid) from ``origin``."""
+        s = np.asarray(stations, dtype=np.float64)
+        h = np.asarray(headings, dtype=np.float64)
+        th = np.asarray(pitches, dtype=np.float64)
+        t, _, _ = _frame_vectors(h, th)
+        ds = np.diff(s)[:, None]
+        steps = 0.5 * (t[1:] + t[:-1]) * ds
+        pts = np.asarray(origin, dtype=np.float64) + np.vstack([[0, 0, 0], np.cumsum(steps, 0)])
+        return cls(s, pts, h, th)
+
+    @classmethod
+    def from_points(cls, points: ArrayLike, stations: ArrayLike | None = None) -> Centreline:
+        """From a 3D polyline ``(K, 3)``; stations default to the cumulative chord length."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if len(p) < 2:
+            raise ValueError("centreline needs >= 2 points")
+        if stations is None:
+            s = polyline_cumulative_length(p, closed=False)
+        else:
+            s = np.asarray(stations, dtype=np.float64).ravel()
+        if not np.all(np.diff(s) > 0):
+            raise ValueError("centreline points must be distinct and stations increasing")
+        t = np.gradient(p, s, axis=0)
+        t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+        headings = np.unwrap(np.arctan2(t[:, 1], t[:, 0]))
+        pitches = np.arcsin(np.clip(t[:, 2], -1.0, 1.0))
+        return cls(s, p, headings, pitches)
+
+    # -- queries
+
+    @property
+    def start(self) -> float:
+        return float(self.stations[0])
+
+    @property
+    def end(self) -> float:
+        return float(self.stations[-1])
+
+    @property
+    def length(self) -> float:
+        """Length along the centreline [m]."""
+        return self.end - self.start
+
+    def _angles(self, s: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        return np.interp(s, self.stations, self.headings), np.interp(s, self.stations, self.pitches)
+
+    def point(self, s: ArrayLike) -> NDArray[np.float64]:
+        """Centreline point(s) ``(..., 3)`` at station(s) ``s`` [m]."""
+        s = np.asarray(s, dtype=np.float64)
+        flat = s.ravel()
+        out = np.column_stack([np.interp(flat, self.stations, self.points[:, k]) for k in range(3)])
+        t0, _, _ = _frame_vectors(self.headings[:1], self.pitches[:1])
+        t1, _, _ = _frame_vectors(self.headings[-1:], self.pitches[-1:])
+        lo, hi = flat < self.start, flat > self.end
+        out[lo] = self.points[0] + (flat[lo] - self.start)[:, None] * t0
+        out[hi] = self.points[-1] + (flat[hi] - self.end)[:, None] * t1
+        return out.reshape(*s.shape, 3)
+
+    def frame(self, s: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Origin(s) ``(..., 3)`` and rotation(s) ``(..., 3, 3)`` with columns ``T, L, U``."""
+        s = np.asarray(s, dtype=np.float64)
+        h, th = self._angles(s)
+        t, left, up = _frame_vectors(h, th)
+        return self.point(s), np.stack([t, left, up], axis=-1)
+
+    def section_to_world(self, s: ArrayLike, yz: ArrayLike) -> NDArray[np.float64]:
+        """World points ``(..., 3)`` of section coordinates ``yz (..., 2)`` at stations ``s``
+        (broadcast against ``yz[..., 0]``)."""
+        yz = np.asarray(yz, dtype=np.float64)
+        s = np.broadcast_to(np.asarray(s, dtype=np.float64), yz.shape[:-1])
+        o, r = self.frame(s)
+        return o + yz[..., 0:1] * r[..., :, 1] + yz[..., 1:2] * r[..., :, 2]
+
+    def world_to_section(
+        self, points: ArrayLike, iterations: int = 4
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Project world points ``(N, 3)`` to (station ``(N,)``, section ``yz (N, 2)``).
+
+        Starts at the nearest centreline sample and refines the station so that the point lies
+        in the section plane (Newton on the along-track offset). Unambiguous while points are
+        closer to the centreline than the radius of curvature.
+        """
+        q = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        _, k = self._tree.query(q)
+        s = self.stations[k].astype(np.float64)
+        for _ in range(iterations):
+            o, r = self.frame(s)
+            s = s + np.einsum("ij,ij->i", q - o, r[:, :, 0])
+        o, r = self.frame(s)
+        d = q - o
+        yz = np.column_stack(
+            [np.einsum("ij,ij->i", d, r[:, :, 1]), np.einsum("ij,ij->i", d, r[:, :, 2])]
+        )
+        return s, yz
+
+    # -- serialisation
+
+    def to_dict(self, axis_points: NDArray[np.float64] | None = None) -> dict:
+        """JSON-ready dict (optionally with the section-centroid axis points)."""
+        d = {
+            "frame": "world: x along tunnel, y left, z up [m]; heading/pitch [rad]",
+            "stations_m": self.stations.tolist(),
+            "points_m": self.points.tolist(),
+            "headings_rad": self.headings.tolist(),
+            "pitches_rad": self.pitches.tolist(),
+        }
+        if axis_points is not None:
+            d["axis_points_m"] = np.asarray(axis_points).tolist()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Centreline:
+        """Inverse of :meth:`to_dict`; headings/pitches are re-derived when missing."""
+        pts = np.asarray(d["points_m"], dtype=np.float64)
+        st = np.asarray(d["stations_m"], dtype=np.float64) if "stations_m" in d else None
+        if "headings_rad" in d and "pitches_rad" in d and st is not None:
+            return cls(st, pts, np.asarray(d["headings_rad"]), np.asarray(d["pitches_rad"]))
+        return cls.from_points(pts, st)
+
+
+# ------------------------------------------------------------------------------ profiles table
+
+
+@dataclass(frozen=True, eq=False)
+class ProfileTable:
+    """Design profiles at stations: ``stations (P,)`` [m] increasing, one :class:`Profile` each.
+
+    :meth:`at` interpolates vertex-wise between neighbours when all profiles share one vertex
+    layout, otherwise holds the previous one; outside the table range the end profile holds. A
+    single entry is a constant design profile.
+    """
+
+    stations: NDArray[np.float64]
+    profiles: tuple[Profile, ...]
+    _same_layout: bool = field(init=False, repr=False, compare=False)
+    _centroids: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.stations, dtype=np.float64).ravel().copy()
+        prof = tuple(self.profiles)
+        if len(s) != len(prof) or not prof:
+            raise ValueError("need one station per profile and at least one profile")
+        if len(s) > 1 and not np.all(np.diff(s) > 0):
+            raise ValueError("profile stations must be strictly increasing")
+        s.setflags(write=False)
+        object.__setattr__(self, "stations", s)
+        object.__setattr__(self, "profiles", prof)
+        same = len({len(p) for p in prof}) == 1
+        object.__setattr__(self, "_same_layout", same)
+        cents = np.array([p.centroid for p in prof])
+        object.__setattr__(self, "_centroids", cents)
+
+    @classmethod
+    def constant(cls, profile: Profile, start: float = 0.0) -> ProfileTable:
+        return cls(np.array([start]), (profile,))
+
+    def __len__(self) -> int:
+        return len(self.profiles)
+
+    def at(self, s: float) -> Profile:
+        """Design profile at station ``s`` [m]."""
+        st = self.stations
+        if len(st) == 1 or s <= st[0]:
+            return self.profiles[0]
+        if s >= st[-1]:
+            return self.profiles[-1]
+        i = int(np.searchsorted(st, s, side="right")) - 1
+        if not self._same_layout or s == st[i]:
+            return self.profiles[i]
+        w = (s - st[i]) / (st[i + 1] - st[i])
+        pts = (1 - w) * self.profiles[i].points + w * self.profiles[i + 1].points
+        return Profile(pts, self.profiles[i].name)
+
+    def centroid_at(self, s: ArrayLike) -> NDArray[np.float64]:
+        """Section centroid(s) ``(..., 2)`` [m] (interpolated between table entries)."""
+        s = np.asarray(s, dtype=np.float64)
+        c = self._centroids
+        if len(c) == 1:
+            return np.broadcast_to(c[0], (*s.shape, 2)).copy()
+        return np.stack([np.interp(s, self.stations, c[:, k]) for k in range(2)], axis=-1)
+
+    def areas(self) -> NDArray[np.float64]:
+        """Area ``(P,)`` [m²] of each table entry."""
+        return np.array([p.area for p in self.profiles])
+
+    def to_dict(self) -> dict:
+        return {
+            "frame": "section: y left, z up, origin at the road centre on the centreline [m]",
+            "profiles": [
+                {"station_m": float(s), **p.to_dict()}
+                for s, p in zip(self.stations, self.profiles, strict=True)
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> ProfileTable:
+        entries = d["profiles"]
+        st = [float(e.get("station_m", e.get("station", 0.0))) for e in entries]
+        return cls(np.asarray(st), tuple(Profile.from_dict(e) for e in entries))
+
+
+# ------------------------------------------------------------------------------ tunnel
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A run of the tunnel mesh textured as one piece: stations ``[s0, s1]`` [m] and the
+    indices ``faces (F_i,)`` of its triangles in :attr:`Tunnel.mesh`."""
+
+    index: int
+    s0: float
+    s1: float
+    faces: NDArray[np.int64]
+
+    @property
+    def length(self) -> float:
+        return self.s1 - self.s0
+
+
+@dataclass(eq=False)
+class Tunnel:
+    """A tunnel world: centreline, inward-wound mesh, texture segments, design profiles.
+
+    ``ring_stations``/``ring_size``/``ring_u`` are set for swept meshes (vertex ``j`` of ring
+    ``k`` is ``k * ring_size + j``; ``ring_u (K, ring_size)`` is its perimeter fraction, the
+    texture ``u``). ``material`` names the texture family (``concrete``, ``shotcrete``,
+    ``rock``); ``seed`` is the default texture seed. Length is validated to
+    [:data:`MIN_LENGTH_M`, :data:`MAX_LENGTH_M`].
+    """
+
+    name: str
+    centreline: Centreline
+    mesh: TriangleMesh
+    segments: tuple[Segment, ...]
+    profiles: ProfileTable | None = None
+    material: str = "concrete"
+    seed: int = 0
+    ring_stations: NDArray[np.float64] | None = None
+    ring_size: int | None = None
+    ring_u: NDArray[np.float64] | None = None
+    metadata: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        length = self.centreline.length
+        if not (MIN_LENGTH_M - 1e-6 <= length <= MAX_LENGTH_M + 1e-6):
+            raise ValueError(
+                f"tunnel length {length:.2f} m outside [{MIN_LENGTH_M}, {MAX_LENGTH_M}] m"
+            )
+        self.segments = tuple(self.segments)
+
+    @property
+    def length(self) -> float:
+        """Centreline length [m]."""
+        return self.centreline.length
+
+    @property
+    def is_swept(self) -> bool:
+        return self.ring_stations is not None
+
+    def profile_at(self, s: float) -> Profile | None:
+        """Design profile at station ``s`` [m] (``None`` when the tunnel has none)."""
+        return None if self.profiles is None else self.profiles.at(s)
+
+    def axis_point(self, s: ArrayLike) -> NDArray[np.float64]:
+        """World point(s) ``(..., 3)`` of the section centroid at station(s) ``s`` — the
+        geometric tunnel axis; equals the centreline when no design profile is known."""
+        s = np.asarray(s, dtype=np.float64)
+        if self.profiles is None:
+            return self.centreline.point(s)
+        return self.centreline.section_to_world(s, self.profiles.centroid_at(s))
+
+    @property
+    def texture_perimeter(self) -> float:
+        """Nominal perimeter [m] for the texture's ``u`` scale: the mean design perimeter, or
+        2 pi x the median vertex distance from the centreline without a design profile."""
+        if self.profiles is not None:
+            return float(np.mean([p.perimeter for p in self.profiles.profiles]))
+        _, yz = self.centreline.world_to_section(
+            self.mesh.vertices[:: max(1, self.mesh.n_vertices // 5000)]
+        )
+        return float(2 * np.pi * np.median(np.linalg.norm(yz - np.median(yz, axis=0), axis=1)))
+
+    @property
+    def floor_fraction(self) -> float:
+        """Fraction of the perimeter, centred on ``u = 0``, that is floor (road) [0, 1]: the
+        low, upward-facing edges of the first design profile (0 without one)."""
+        if self.profiles is None:
+            return 0.0
+        prof = self.profiles.profiles[0]
+        p = prof.points
+        q = np.roll(p, -1, axis=0)
+        low = np.maximum(p[:, 1], q[:, 1]) < p[:, 1].min() + 0.3
+        floor = low & (prof.inward_normals()[:, 1] > 0.9)  # low edges facing up
+        lengths = np.linalg.norm(q - p, axis=1)
+        return float(lengths[floor].sum() / lengths.sum())
+
+    def segment_mesh(self, index: int) -> TriangleMesh:
+        """Mesh of segment ``index`` with local texture coordinates ``uv`` in ``[0, 1]``:
+        ``u`` around the perimeter (0 at the floor seam), ``v = (s - s0) / (s1 - s0)``.
+
+        Swept meshes keep shared vertices (seam duplicated per ring). Other meshes become a
+        triangle soup with cylindrical ``u`` (seam-straddling faces get ``u > 1``; renderers
+        wrap it).
+        """
+        seg = self.segments[index]
+        if self.is_swept:
+            rs, m1 = self.ring_stations, self.ring_size
+            m = m1 - 1
+            k0 = int(seg.faces[0] // (2 * m))
+            k1 = int(seg.faces[-1] // (2 * m)) + 1
+            v0, v1 = k0 * m1, (k1 + 1) * m1
+            verts = self.mesh.vertices[v0:v1]
+            faces = self.mesh.faces[seg.faces] - v0
+            uv = swept_uv(self.ring_u[k0 : k1 + 1], rs[k0 : k1 + 1], seg.s0, seg.s1)
+            return TriangleMesh(verts, faces, uv)
+        f = self.mesh.faces[seg.faces]
+        verts = self.mesh.vertices[f.ravel()]
+        s, yz = self.centreline.world_to_section(verts)
+        c = self.profiles.centroid_at(s) if self.profiles is not None else np.zeros_like(yz)
+        faces = np.arange(len(verts), dtype=np.int64).reshape(-1, 3)
+        return TriangleMesh(verts, faces, cylindrical_uv(yz, c, s, seg.s0, seg.s1))
+
+    def export(self, directory: str | Path, **kw) -> dict[str, Path]:
+        """Shortcut for :func:`export_ground_truth`."""
+        return export_ground_truth(self, directory, **kw)
+
+
+# ------------------------------------------------------------------------------ sweeping
+
+
+def _segment_rings(n_rings: int, spacing: float, segment_length: float) -> list[tuple[int, int]]:
+    per = max(1, round(segment_length / spacing))
+    bounds = [*range(0, n_rings - 1, per), n_rings - 1]
+    if len(bounds) > 2 and bounds[-1] - bounds[-2] < per / 2:
+        bounds.pop(-2)  # merge a short tail into the previous segment
+    return list(itertools.pairwise(bounds))
+
+
+def sweep_mesh(
+    centreline: Centreline, stations: ArrayLike, sections: ArrayLike
+) -> tuple[TriangleMesh, NDArray[np.float64]]:
+    """Sweep sections ``(K, M, 2)`` (y, z) [m] placed at ``stations (K,)`` into a tube mesh.
+
+    Sections must be counter-clockwise (see :class:`Profile`). Returns the mesh (``K (M + 1)``
+    vertices, ring ``k`` at ``k (M + 1)``, vertex 0 of each section repeated at the end;
+    ``2 M (K - 1)`` inward-wound faces, faces of ring interval ``k`` at ``[2 M k, 2 M (k+1))``)
+    and ``ring_u (K, M + 1)``, each vertex's perimeter fraction (0 .. 1).
+    """
+    st = np.asarray(stations, dtype=np.float64)
+    sec = np.asarray(sections, dtype=np.float64)
+    k, m = sec.shape[0], sec.shape[1]
+    if sec.ndim != 3 or sec.shape[2] != 2 or k != len(st) or k < 2 or m < 3:
+        raise ValueError(f"sections must be (K>=2, M>=3, 2) matching stations, got {sec.shape}")
+    signed = 0.5 * np.sum(
+        sec[..., 0] * np.roll(sec[..., 1], -1, axis=1)
+        - np.roll(sec[..., 0], -1, axis=1) * sec[..., 1],
+        axis=1,
+    )
+    if np.any(signed <= 0):
+        raise ValueError(f"sections {np.flatnonzero(signed <= 0)[:5]} are not counter-clockwise")
+    closed = np.concatenate([sec, sec[:, :1]], axis=1)  # (K, M+1, 2)
+    verts = centreline.section_to_world(st[:, None], closed).reshape(-1, 3)
+    seg = np.linalg.norm(np.diff(closed, axis=1), axis=2)
+    cum = np.concatenate([np.zeros((k, 1)), np.cumsum(seg, axis=1)], axis=1)
+    ring_u = cum / cum[:, -1:]
+    m1 = m + 1
+    ki = np.arange(k - 1)[:, None] * m1
+    j = np.arange(m)[None, :]
+    a = (ki + j).ravel()
+    b = a + m1
+    c = a + 1
+    d = b + 1
+    # Ring-interval-major: interval k holds faces [2 M k, 2 M (k + 1)).
+    tris = np.stack([np.stack([a, b, c], 1), np.stack([c, b, d], 1)], axis=1)  # (Q, 2, 3)
+    faces = tris.reshape(k - 1, m, 2, 3).reshape(-1, 3)
+    return TriangleMesh(verts, faces), ring_u
+
+
+def _swept_tunnel(
+    name: str,
+    centreline: Centreline,
+    stations: NDArray[np.float64],
+    sections: NDArray[np.float64],
+    profiles: ProfileTable,
+    spacing: float,
+    segment_length: float,
+    material: str,
+    seed: int,
+    metadata: dict,
+) -> Tunnel:
+    mesh, ring_u = sweep_mesh(centreline, stations, sections)
+    m = sections.shape[1]
+    segs = []
+    for i, (k0, k1) in enumerate(_segment_rings(len(stations), spacing, segment_length)):
+        faces = np.arange(2 * m * k0, 2 * m * k1, dtype=np.int64)
+        segs.append(Segment(i, float(stations[k0]), float(stations[k1]), faces))
+    return Tunnel(
+        name,
+        centreline,
+        mesh,
+        tuple(segs),
+        profiles,
+        material,
+        seed,
+        stations,
+        m + 1,
+        ring_u,
+        metadata,
+    )
+
+
+def _check_length(length: float) -> None:
+    if not (MIN_LENGTH_M <= length <= MAX_LENGTH_M):
+        raise ValueError(f"tunnel length {length} m outside [{MIN_LENGTH_M}, {MAX_LENGTH_M}] m")
+
+
+def _stations(length: float, spacing: float) -> NDArray[np.float64]:
+    if spacing <= 0:
+        raise ValueError(f"ring spacing must be > 0, got {spacing}")
+    n = max(1, int(np.ceil(length / spacing - 1e-9)))
+    return np.linspace(0.0, length, n + 1)
+
+
+# ------------------------------------------------------------------------------ highway
+
+
+def _highway_alignment(
+    s: NDArray[np.float64], grade: float, radius: float | None, c0: float, c1: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Closed-form straight / circular-curve / straight alignment with constant grade."""
+    theta = float(np.arctan(grade))
+    hs = s * np.cos(theta)  # horizontal distance
+    z = s * np.sin(theta)
+    if radius is None:
+        return np.column_stack([hs, np.zeros_like(s), z]), np.zeros_like(s), np.full_like(s, theta)
+    h0, h1 = c0 * np.cos(theta), c1 * np.cos(theta)
+    psi1 = (h1 - h0) / radius
+    hh = np.clip(hs, h0, h1)
+    psi = (hh - h0) / radius
+    x = h0 + radius * np.sin(psi)
+    y = radius * (1.0 - np.cos(psi))
+    before = hs < h0
+    x[before] = hs[before]
+    y[before] = 0.0
+    after = hs > h1
+    x[after] += (hs[after] - h1) * np.cos(psi1)
+    y[after] += (hs[after] - h1) * np.sin(psi1)
+    return np.column_stack([x, y, z]), psi, np.full_like(s, theta)
+
+
+def highway_tunnel(
+    length: float = 3000.0,
+    *,
+    profile: Profile | None = None,
+    curve_radius: float | None = None,
+    curve_start: float = 0.0,
+    curve_end: float | None = None,
+    grade: float = 0.0,
+    ring_spacing: float = 2.0,
+    segment_length: float = 20.0,
+    name: str = "highway",
+    material: str = "concrete",
+    seed: int = 0,
+) -> Tunnel:
+    """Constant-section road tunnel (default: the 70.72 m² :func:`highway_profile`).
+
+    ``length`` [m] in [50, 3000]. Alignment: straight, or with a constant-radius horizontal
+    curve of signed ``curve_radius`` [m] (positive turns left, ``|R| >= 2 x width``) between
+    stations ``curve_start`` and ``curve_end`` (default: the end) [m], and a constant ``grade``
+    (rise over horizontal run, ``|grade| <= 0.15``). Rings every ``ring_spacing`` [m] (chord
+    error ``spacing² / 8R``), texture segments of about ``segment_length`` [m].
+    """
+    _check_length(length)
+    prof = profile if profile is not None else highway_profile()
+    if abs(grade) > 0.15:
+        raise ValueError(f"|grade| must be <= 0.15, got {grade}")
+    c1 = length if curve_end is None else float(curve_end)
+    if curve_radius is not None:
+        if abs(curve_radius) < 2 * prof.width:
+            raise ValueError(f"|curve_radius| must be >= {2 * prof.width} m, got {curve_radius}")
+        if not 0.0 <= curve_start < c1 <= length:
+            raise ValueError(
+                f"need 0 <= curve_start < curve_end <= length, got {curve_start}, {c1}, {length}"
+            )
+    rings = _stations(length, ring_spacing)
+    sub = max(1, int(np.ceil((rings[1] - rings[0]) / 0.5 - 1e-9)))
+    fine = _stations(length, (rings[1] - rings[0]) / sub)
+    pts, psi, theta = _highway_alignment(fine, grade, curve_radius, curve_start, c1)
+    cl = Centreline(fine, pts, psi, theta)
+    sections = np.broadcast_to(prof.points, (len(rings), *prof.points.shape))
+    meta = {
+        "kind": "highway",
+        "grade": grade,
+        "curve_radius_m": curve_radius,
+        "curve_start_m": curve_start if curve_radius else None,
+        "curve_end_m": c1 if curve_radius else None,
+        "design_area_m2": prof.area,
+    }
+    return _swept_tunnel(
+        name,
+        cl,
+        rings,
+        np.asarray(sections),
+        ProfileTable.constant(prof),
+        rings[1] - rings[0],
+        segment_length,
+        material,
+        seed,
+        meta,
+    )
+
+
+# ------------------------------------------------------------------------------ mine drift
+
+
+def _smooth_1d(
+    rng: np.random.Generator, s: NDArray[np.float64], wavelengths: tuple[float, float], n: int = 8
+) -> NDArray[np.float64]:
+    """Smooth random function of ``s`` normalised to [-1, 1] (random Fourier series)."""
+    lam = rng.uniform(*wavelengths, size=n)
+    amp = lam / lam.max() * rng.uniform(0.5, 1.0, size=n)
+    ph = rng.uniform(0, 2 * np.pi, size=n)
+    f = (amp[None, :] * np.sin(2 * np.pi * s[:, None] / lam[None, :] + ph[None, :])).sum(axis=1)
+    return f / max(np.abs(f).max(), 1e-12)
+
+
+def _smoothstep(x: NDArray[np.float64]) -> NDArray[np.float64]:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def mine_drift(
+    seed: int = 0,
+    length: float = 250.0,
+    *,
+    ring_spacing: float = 0.5,
+    segment_length: float = 10.0,
+    width_range: tuple[float, float] = (4.0, 6.0),
+    height_range: tuple[float, float] = (4.0, 5.0),
+    roughness: float = 0.12,
+    n_bends: int = 3,
+    max_grade: float = 0.08,
+    name: str = "mine_drift",
+    material: str = "rock",
+) -> Tunnel:
+    """Irregular mine drift (after the paper's ~250 m Edgar mine excerpt), reproducible by seed.
+
+    Nominal section: D-shaped (flat floor, walls to ~55 % of the height, semi-elliptical back)
+    with width and height varying smoothly along the drift within ``width_range`` and
+    ``height_range`` [m]. Rock walls: every section vertex is displaced along its normal by a
+    smooth random field of ``roughness`` [m] standard deviation (a quarter of it on the floor),
+    periodic around the section. Alignment: ``n_bends`` smooth bends of 20-50 deg over 20-40 m
+    (radius >= ~15 m), alternating left/right, plus a slow wander, and smooth grade changes up
+    to ``max_grade``. The per-ring (perturbed) sections are the design profiles. Length [m] in
+    [50, 3000].
+    """
+    _check_length(length)
+    rng = np.random.default_rng(seed)
+    rings = _stations(length, ring_spacing)
+    fine = rings
+    # Heading: bends + wander, zero at the entrance.
+    psi = np.zeros_like(fine)
+    zone = length / max(n_bends, 1)
+    sign = rng.choice([-1.0, 1.0])
+    for i in range(n_bends):
+        lb = rng.uniform(20.0, 40.0)
+        c = (
+            rng.uniform(i * zone + lb / 2 + 10.0, (i + 1) * zone - lb / 2)
+            if zone > lb + 10
+            else (i + 0.5) * zone
+        )
+        ang = np.deg2rad(rng.uniform(20.0, 50.0)) * sign
+        sign = -sign  # alternate: the drift winds but keeps heading roughly +x
+        psi += ang * _smoothstep((fine - c) / lb + 0.5)
+    psi += np.deg2rad(3.0) * _smooth_1d(rng, fine, (40.0, 120.0))
+    psi -= psi[0]
+    theta = np.arctan(max_grade) * _smooth_1d(rng, fine, (60.0, 200.0))
+    theta *= _smoothstep(fine / 15.0)  # level at the portal
+    cl = Centreline.from_heading_pitch(fine, psi, theta)
+    # Section dimensions.
+    w_mid, w_half = np.mean(width_range), 0.5 * np.ptp(width_range)
+    h_mid, h_half = np.mean(height_range), 0.5 * np.ptp(height_range)
+    width = w_mid + 0.9 * w_half * _smooth_1d(rng, rings, (15.0, 60.0))
+    height = h_mid + 0.9 * h_half * _smooth_1d(rng, rings, (15.0, 60.0))
+    wall_frac = 0.55 + 0.05 * _smooth_1d(rng, rings, (20.0, 80.0))
+    n_road, n_wall, n_arch = 12, 6, 48
+    base = np.stack(
+        [
+            arched_profile_points(
+                w, f * h, (1 - f) * h, n_road=n_road, n_wall=n_wall, n_arch=n_arch
+            )
+            for w, h, f in zip(width, height, wall_frac, strict=True)
+        ]
+    )
+    # Outward vertex normals of each base section (average of adjacent edge normals).
+    e_next = np.roll(base, -1, axis=1) - base
+    e_prev = base - np.roll(base, 1, axis=1)
+
+    def _out(e: NDArray[np.float64]) -> NDArray[np.float64]:
+        n = np.stack([e[..., 1], -e[..., 0]], axis=-1)
+        return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+    normal = _out(e_next) + _out(e_prev)
+    normal /= np.linalg.norm(normal, axis=-1, keepdims=True)
+    # Smooth random roughness field, periodic around the section.
+    m = base.shape[1]
+    u = np.arange(m) / m
+    nw = 48
+    lam = rng.uniform(1.5, 25.0, size=nw)
+    mu = rng.integers(-10, 11, size=nw)
+    amp = (lam / 25.0) ** 0.8 * rng.uniform(0.5, 1.0, size=nw)
+    ph = rng.uniform(0, 2 * np.pi, size=nw)
+    arg = 2 * np.pi * (rings[:, None, None] / lam + mu * u[None, :, None]) + ph
+    delta = (amp * np.cos(arg)).sum(axis=2)
+    delta *= roughness / max(delta.std(), 1e-12)
+    floor_w = 0.25 + 0.75 * _smoothstep(base[..., 1] / 0.6)
+    sections = base + (delta * floor_w)[..., None] * normal
+    sections[:, :, 1] -= sections[:, :1, 1]  # road centre stays on the centreline (z = 0)
+    profs = tuple(Profile(sec, "mine_drift") for sec in sections)
+    table = ProfileTable(rings, profs)
+    meta = {
+        "kind": "mine_drift",
+        "seed": seed,
+        "roughness_m": roughness,
+        "nominal_width_m": width.tolist(),
+        "nominal_height_m": height.tolist(),
+    }
+    return _swept_tunnel(
+        name, cl, rings, sections, table, rings[1] - rings[0], segment_length, material, seed, meta
+    )
+
+
+# ------------------------------------------------------------------------------ export
+
+
+def export_ground_truth(
+    tunnel: Tunnel,
+    directory: str | Path,
+    *,
+    mesh_formats: Sequence[str] = ("obj", "ply"),
+    ply_binary: bool = True,
+) -> dict[str, Path]:
+    """Write the tunnel's ground truth to ``directory``; returns ``{kind: path}``.
+
+    * ``<name>.obj`` / ``<name>.ply``: the world-frame mesh [m] (inward winding).
+    * ``<name>_profiles.json``: design profiles with stations (:meth:`ProfileTable.to_dict`).
+    * ``<name>_centreline.csv``: ``station_m, x, y, z, heading_rad, pitch_rad, axis_x,
+      axis_y, axis_z`` (``axis`` = section centroid) and ``<name>_centreline.json`` (same data).
+    """
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, Path] = {}
+    for fmt in mesh_formats:
+        fmt = fmt.lower()
+        if fmt == "obj":
+            paths["obj"] = write_obj(tunnel.mesh, out / f"{tunnel.name}.obj")
+        elif fmt == "ply":
+            paths["ply"] = write_ply(tunnel.mesh, out / f"{tunnel.name}.ply", binary=ply_binary)
+        else:
+            raise ValueError(f"unknown mesh format {fmt!r}")
+    if tunnel.profiles is not None:
+        p = out / f"{tunnel.name}_profiles.json"
+        p.write_text(json.dumps({"name": tunnel.name, **tunnel.profiles.to_dict()}))
+        paths["profiles"] = p
+    cl = tunnel.centreline
+    axis = tunnel.axis_point(cl.stations)
+    p = out / f"{tunnel.name}_centreline.json"
+    p.write_text(json.dumps({"name": tunnel.name, **cl.to_dict(axis)}))
+    paths["centreline_json"] = p
+    p = out / f"{tunnel.name}_centreline.csv"
+    with p.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(
+            ["station_m", "x", "y", "z", "heading_rad", "pitch_rad", "axis_x", "axis_y", "axis_z"]
+        )
+        for row in zip(cl.stations, *cl.points.T, cl.headings, cl.pitches, *axis.T, strict=True):
+            w.writerow([f"{v:.6f}" for v in row])
+    paths["centreline_csv"] = p
+    return paths
+
+
+# ------------------------------------------------------------------------------ loading
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MalformedWorldFileError(path, f"invalid JSON: {exc}") from exc
+
+
+def _read_csv_table(path: Path) -> tuple[list[str] | None, NDArray[np.float64]]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError as exc:
+        raise MalformedWorldFileError(path, "not a text CSV file") from exc
+    rows = [r for r in csv.reader(io.StringIO(text)) if r and not r[0].lstrip().startswith("#")]
+    if not rows:
+        raise MalformedWorldFileError(path, "empty CSV")
+    header = None
+    try:
+        [float(v) for v in rows[0]]
+    except ValueError:
+        header = [h.strip().lower() for h in rows[0]]
+        rows = rows[1:]
+    try:
+        data = np.array([[float(v) for v in r] for r in rows], dtype=np.float64)
+    except ValueError as exc:
+        raise MalformedWorldFileError(path, f"non-numeric CSV value: {exc}") from exc
+    if data.ndim != 2 or len(data) == 0 or len({len(r) for r in rows}) != 1:
+        raise MalformedWorldFileError(path, "CSV rows must all have the same number of columns")
+    if not np.all(np.isfinite(data)):
+        raise MalformedWorldFileError(path, "non-finite CSV value")
+    return header, data
+
+
+def read_profile_file(path: str | Path) -> ProfileTable:
+    """Read design profile(s): JSON (our export, ``{"points": [[y, z], ...]}`` or a bare
+    ``[[y, z], ...]`` list) or CSV (``y, z`` = one profile; ``station, y, z`` = one per station).
+    Coordinates in the section frame [m]."""
+    path = check_readable(path)
+    try:
+        if path.suffix.lower() == ".json":
+            d = _read_json(path)
+            if isinstance(d, dict) and "profiles" in d:
+                return ProfileTable.from_dict(d)
+            if isinstance(d, dict) and "points" in d:
+                return ProfileTable.constant(Profile.from_dict(d))
+            if isinstance(d, list):
+                return ProfileTable.constant(Profile(np.asarray(d, dtype=np.float64)))
+            raise ValueError("expected 'profiles', 'points' or a list of [y, z]")
+        if path.suffix.lower() == ".csv":
+            _, data = _read_csv_table(path)
+            if data.shape[1] == 2:
+                return ProfileTable.constant(Profile(data))
+            if data.shape[1] == 3:
+                st = np.unique(data[:, 0])
+                return ProfileTable(st, tuple(Profile(data[data[:, 0] == s, 1:]) for s in st))
+            raise ValueError(f"want 2 (y, z) or 3 (station, y, z) columns, got {data.shape[1]}")
+    except MalformedWorldFileError:
+        raise
+    except (ValueError, TypeError, KeyError) as exc:
+        raise MalformedWorldFileError(path, f"bad profile: {exc}") from exc
+    raise MalformedWorldFileError(path, f"unknown profile format {path.suffix!r} (.json, .csv)")
+
+
+def read_centreline_file(path: str | Path) -> Centreline:
+    """Read a centreline: JSON (our export, or ``{"points_m": ...}``, or a ``[[x, y, z], ...]``
+    list) or CSV (header with ``x, y, z`` and optional ``station``/``station_m``/``s``; or bare
+    ``x, y, z`` / ``s, x, y, z`` columns). World frame [m]."""
+    path = check_readable(path)
+    try:
+        if path.suffix.lower() == ".json":
+            d = _read_json(path)
+            if isinstance(d, dict):
+                return Centreline.from_dict(d)
+            if isinstance(d, list):
+                return Centreline.from_points(np.asarray(d, dtype=np.float64))
+            raise ValueError("expected an object or a list of [x, y, z]")
+        if path.suffix.lower() == ".csv":
+            header, data = _read_csv_table(path)
+            st = None
+            if header is not None:
+                idx = [header.index(c) for c in ("x", "y", "z")]
+                pts = data[:, idx]
+                for name in ("station_m", "station", "s"):
+                    if name in header:
+                        st = data[:, header.index(name)]
+                        break
+                if "heading_rad" in header and "pitch_rad" in header and st is not None:
+                    return Centreline(
+                        st,
+                        pts,
+                        data[:, header.index("heading_rad")],
+                        data[:, header.index("pitch_rad")],
+                    )
+            elif data.shape[1] == 3:
+                pts = data
+            elif data.shape[1] >= 4:
+                st, pts = data[:, 0], data[:, 1:4]
+            else:
+                raise ValueError(f"want x, y, z columns, got {data.shape[1]}")
+            return Centreline.from_points(pts, st)
+    except MalformedWorldFileError:
+        raise
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
+        raise MalformedWorldFileError(path, f"bad centreline: {exc}") from exc
+    raise MalformedWorldFileError(path, f"unknown centreline format {path.suffix!r}")
+
+
+def estimate_centreline(
+    mesh: TriangleMesh, profiles: ProfileTable | None = None, spacing: float = 5.0
+) -> Centreline:
+    """Estimate a centreline for a mostly straight tunnel mesh.
+
+    Slices area-weighted face centroids every ``spacing`` [m] along the main horizontal
+    direction (PCA) and takes each slice's surface centroid; the ends extend to the mesh
+    extremes. With a design profile the line is moved from the profile's boundary centroid to
+    the road centre (the centreline convention); without one it stays at the surface centroid,
+    which then serves as the axis.
+    """
+    c = mesh.face_centroids()
+    w = mesh.face_areas()
+    mean = np.average(c, axis=0, weights=w)
+    xy = c[:, :2] - mean[:2]
+    cov = (xy * w[:, None]).T @ xy
+    _, evecs = np.linalg.eigh(cov)
+    d = evecs[:, -1]
+    if d[0] < 0:
+        d = -d
+    t = xy @ d
+    tv = (mesh.vertices[:, :2] - mean[:2]) @ d
+    lo, hi = tv.min(), tv.max()
+    n = max(2, int(np.ceil((hi - lo) / spacing)))
+    edges = np.linspace(lo, hi, n + 1)
+    idx = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, n - 1)
+    pts = []
+    for i in range(n):
+        sel = idx == i
+        if w[sel].sum() > 0:
+            pts.append(np.average(c[sel], axis=0, weights=w[sel]))
+    pts = np.asarray(pts)
+    if len(pts) < 2:
+        raise ValueError("mesh too small to estimate a centreline")
+    # Extend the ends to the mesh extremes along the main direction.
+    d3 = np.array([d[0], d[1], 0.0])
+    t_pts = (pts[:, :2] - mean[:2]) @ d
+    first = pts[0] + (lo - t_pts[0]) * d3
+    last = pts[-1] + (hi - t_pts[-1]) * d3
+    pts = np.vstack([first, pts, last])
+    keep = np.concatenate([[True], np.linalg.norm(np.diff(pts, axis=0), axis=1) > 1e-6])
+    cl = Centreline.from_points(pts[keep])
+    if profiles is not None:
+        cen = np.array([profiles.at(s).boundary_centroid for s in cl.stations])
+        _, r = cl.frame(cl.stations)
+        lowered = cl.points - cen[:, 0:1] * r[:, :, 1] - cen[:, 1:2] * r[:, :, 2]
+        cl = Centreline.from_points(lowered)
+    return cl
+
+
+def load_tunnel(
+    mesh_path: str | Path,
+    profile_path: str | Path | None = None,
+    centreline_path: str | Path | None = None,
+    *,
+    name: str | None = None,
+    segment_length: float = 10.0,
+    material: str = "concrete",
+    seed: int = 0,
+    fix_winding: bool = True,
+) -> Tunnel:
+    """Load any tunnel from files: an OBJ/PLY triangle mesh [m, world frame], an optional design
+    profile (:func:`read_profile_file`) and an optional centreline (:func:`read_centreline_file`;
+    estimated from the mesh when absent, see :func:`estimate_centreline`).
+
+    Faces are grouped into texture segments of ``segment_length`` [m] by the station of their
+    centroid. With ``fix_winding`` the whole mesh is flipped when most faces point away from the
+    axis (``metadata["winding_flipped"]``). Missing/malformed files raise
+    :class:`~sim.worlds.errors.WorldFileError` subclasses naming the path; a length outside
+    [50, 3000] m raises ``ValueError``.
+    """
+    mesh_path = Path(mesh_path)
+    mesh = read_mesh(mesh_path)
+    profiles = read_profile_file(profile_path) if profile_path is not None else None
+    if centreline_path is not None:
+        cl = read_centreline_file(centreline_path)
+    else:
+        try:
+            cl = estimate_centreline(mesh, profiles)
+        except ValueError as exc:
+            raise MalformedWorldFileError(
+                mesh_path, f"cannot estimate a centreline: {exc}"
+            ) from exc
+    centroids = mesh.face_centroids()
+    s, _ = cl.world_to_section(centroids)
+    meta: dict = {
+        "kind": "loaded",
+        "mesh_path": str(mesh_path),
+        "profile_path": None if profile_path is None else str(profile_path),
+        "centreline_path": None if centreline_path is None else str(centreline_path),
+        "winding_flipped": False,
+    }
+    if fix_winding:
+        axis = cl.point(s) if profiles is None else cl.section_to_world(s, profiles.centroid_at(s))
+        inward = np.einsum("ij,ij->i", mesh.face_normals(), axis - centroids) > 0
+        if inward.mean() < 0.5:
+            mesh = mesh.flipped()
+            meta["winding_flipped"] = True
+    n_seg = max(1, int(np.ceil(cl.length / segment_length - 1e-9)))
+    edges = np.linspace(cl.start, cl.end, n_seg + 1)
+    which = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, n_seg - 1)
+    order = np.argsort(which, kind="stable")
+    counts = np.bincount(which, minlength=n_seg)
+    segs = []
+    start = 0
+    for i in range(n_seg):
+        if counts[i]:
+            faces = order[start : start + counts[i]].astype(np.int64)
+            segs.append(Segment(len(segs), float(edges[i]), float(edges[i + 1]), faces))
+        start += counts[i]
+    return Tunnel(
+        name or mesh_path.stem, cl, mesh, tuple(segs), profiles, material, seed, metadata=meta
+    )
