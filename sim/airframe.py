@@ -1,0 +1,452 @@
+"""Fly4Future T650-class quadrotor: parameters, X-quad geometry, aerodynamic wrench and a
+rigid-body integrator.
+
+Pure and bus-free. Numbers come from the public MRS Gazebo model of the T650 (see the field notes).
+
+Frames and conventions
+----------------------
+* World ``w``: x forward along the tunnel, y left, z up (right-handed, gravity along -z).
+* Body ``b``: FLU (x forward, y left, z up). Rotor thrust acts along +z_b.
+* Quaternions are ``(x, y, z, w)``, normalised; ``q_wb`` rotates body vectors into world.
+* Motor speeds in rpm, thrusts in N, torques in N m, time in s.
+
+Motor commands
+--------------
+A motor command is a normalised ESC input ``u`` in [0, 1] that maps *linearly to speed*:
+``rpm_cmd = rpm_min + u * (rpm_max - rpm_min)`` (0 = armed idle, 1 = full speed). ``NaN`` means
+the motor is stopped (the PX4 control-allocation convention for disarmed outputs); the rotor then
+spins down with the "down" time constant. Thrust is ``k_thrust * rpm**2``, so the flight controller
+has to invert that curve (:func:`motor_cmd_for_thrust`).
+
+Two ways to use it
+------------------
+* Stand-alone: :func:`step` integrates motors (exact first-order lag) and the rigid body (RK4),
+  with gravity and the gyroscopic term ``omega x J omega``.
+* Inside PyBullet (damping 0): call :func:`motor_step` for the rotor speeds, then
+  :func:`aero_wrench` for the force and torque the rotors and drag apply, and hand them to
+  ``applyExternalForce`` / ``applyExternalTorque`` (world-frame variants are provided because
+  PyBullet's ``LINK_FRAME`` torque on a base is unreliable). PyBullet adds gravity and the
+  rigid-body dynamics itself; :func:`aero_wrench` contains neither.
+
+All damping is explicit drag (rotor drag, linear + quadratic body drag, rotational drag).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+GRAVITY_MPS2 = 9.80665
+"""Standard gravity [m/s^2]."""
+
+G_W = np.array([0.0, 0.0, -GRAVITY_MPS2])
+"""Gravity vector in the world frame (z up) [m/s^2]."""
+
+RPM_TO_RADPS = 2.0 * math.pi / 60.0
+
+
+# --------------------------------------------------------------------------------------------
+# Quaternion helpers, (x, y, z, w) order
+# --------------------------------------------------------------------------------------------
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """Unit quaternion of ``q`` (x, y, z, w); identity for a zero quaternion."""
+    n = math.sqrt(float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
+    if n < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    return np.asarray(q, dtype=float) / n
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product ``a * b`` of two (x, y, z, w) quaternions."""
+    ax, ay, az, aw = float(a[0]), float(a[1]), float(a[2]), float(a[3])
+    bx, by, bz, bw = float(b[0]), float(b[1]), float(b[2]), float(b[3])
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """Conjugate (= inverse for a unit quaternion)."""
+    return np.array([-q[0], -q[1], -q[2], q[3]], dtype=float)
+
+
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of the unit quaternion ``q`` (x, y, z, w): ``v_w = R @ v_b``."""
+    x, y, z, w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return np.array(
+        [
+            [1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)],
+            [2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)],
+            [2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)],
+        ]
+    )
+
+
+def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w, with w >= 0) of a proper rotation matrix (Shepperd)."""
+    m = np.asarray(r, dtype=float)
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
+    else:
+        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
+    out = quat_normalize(np.array(q))
+    return out if out[3] >= 0.0 else -out
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Quaternion (x, y, z, w) of intrinsic Z-Y-X Euler angles [rad] (yaw, then pitch, then
+    roll), in whatever right-handed frame pair the angles are meant for."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return np.array(
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    )
+
+
+def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
+    """Z-Y-X Euler angles ``(roll, pitch, yaw)`` [rad] of the unit quaternion (x, y, z, w)."""
+    x, y, z, w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """3-vector cross product (np.cross is slow for single vectors)."""
+    return np.array(
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Parameters and geometry
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class AirframeParams:
+    """Physical parameters of a T650-class X-quad (SI units; rpm for motor speeds).
+
+    Motor layout is PX4's quad X, in FLU body coordinates: 1 front-right (CCW seen from above),
+    2 rear-left (CCW), 3 front-left (CW), 4 rear-right (CW).
+    """
+
+    mass_kg: float = 3.5
+    arm_m: float = 0.3
+    """Distance from the centre of mass to each rotor axis [m] (rotors at +-45 deg)."""
+    inertia_kgm2: tuple[float, float, float] = (0.055, 0.055, 0.109)
+    """Principal moments of inertia about body x, y, z [kg m^2]."""
+    k_thrust: float = 7.34e-7
+    """Rotor thrust coefficient: thrust = k_thrust * rpm^2 [N/rpm^2]."""
+    k_yaw: float = 0.016
+    """Rotor drag-torque ("moment constant"): |reaction torque| = k_yaw * thrust [N m/N = m]."""
+    rpm_min: float = 875.0
+    """Armed-idle speed: the ESC's lowest spinning speed [rpm]."""
+    rpm_max: float = 5832.0
+    """Full-throttle speed [rpm]."""
+    tau_up_s: float = 0.0125
+    """Motor first-order time constant while speeding up [s]."""
+    tau_down_s: float = 0.025
+    """Motor first-order time constant while slowing down [s]."""
+    k_rotor_drag: float = 8.06428e-5
+    """Rotor (blade-flapping/induced) drag: F = -k * omega_rotor[rad/s] * v_perp [N s/m / (rad/s)],
+    per rotor, on the air-relative velocity perpendicular to the rotor axis."""
+    drag_lin: tuple[float, float, float] = (0.05, 0.05, 0.08)
+    """Linear body drag per body axis [N/(m/s)]."""
+    drag_quad: tuple[float, float, float] = (0.12, 0.12, 0.2)
+    """Quadratic body drag per body axis: F = -c |v| v [N/(m/s)^2] (about 0.5 rho Cd A)."""
+    drag_ang: tuple[float, float, float] = (0.002, 0.002, 0.003)
+    """Rotational drag per body axis [N m/(rad/s)]."""
+    spin_dirs: tuple[int, int, int, int] = (1, 1, -1, -1)
+    """+1: rotor turns CCW seen from above (its reaction torque on the body is -z)."""
+
+    @property
+    def inertia(self) -> np.ndarray:
+        """Diagonal inertia (3,) [kg m^2]."""
+        return np.array(self.inertia_kgm2, dtype=float)
+
+    @property
+    def thrust_max_n(self) -> float:
+        """Thrust of one motor at full speed [N] (~25 N)."""
+        return self.k_thrust * self.rpm_max**2
+
+    @property
+    def thrust_idle_n(self) -> float:
+        """Thrust of one motor at armed idle [N]."""
+        return self.k_thrust * self.rpm_min**2
+
+    @property
+    def weight_n(self) -> float:
+        """Weight [N]."""
+        return self.mass_kg * GRAVITY_MPS2
+
+    @property
+    def thrust_to_weight(self) -> float:
+        """Full-throttle thrust over weight (~2.9)."""
+        return 4.0 * self.thrust_max_n / self.weight_n
+
+    def rotor_positions_b(self) -> np.ndarray:
+        """Rotor centres in the body frame, (4, 3) [m], PX4 quad-X order."""
+        d = self.arm_m / math.sqrt(2.0)
+        return np.array([[d, -d, 0.0], [-d, d, 0.0], [d, d, 0.0], [-d, -d, 0.0]])
+
+    def allocation_matrix(self) -> np.ndarray:
+        """(4, 4) matrix ``A`` with ``[T_total, tau_x, tau_y, tau_z] = A @ thrusts``.
+
+        Units: N and N m (body FLU) from per-motor thrusts in N.
+        """
+        p = self.rotor_positions_b()
+        s = np.array(self.spin_dirs, dtype=float)
+        return np.vstack([np.ones(4), p[:, 1], -p[:, 0], -s * self.k_yaw])
+
+
+@dataclass(frozen=True)
+class State:
+    """Rigid-body + rotor state of the airframe.
+
+    ``acc_w`` is the linear acceleration of the last step (derived, for IMU simulation).
+    """
+
+    pos_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Position of the centre of mass, world frame [m]."""
+    vel_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Velocity, world frame [m/s]."""
+    q_wb: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 1.0]))
+    """Attitude (x, y, z, w), body FLU -> world."""
+    omega_b: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Angular velocity in the body frame (FLU) [rad/s]."""
+    rpm: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    """Rotor speeds [rpm], PX4 quad-X order."""
+    acc_w: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    """Linear acceleration, world frame [m/s^2] (gravity included, i.e. 0 at rest)."""
+
+    def copy(self) -> State:
+        """Deep copy (the arrays are mutable)."""
+        return State(
+            self.pos_w.copy(),
+            self.vel_w.copy(),
+            self.q_wb.copy(),
+            self.omega_b.copy(),
+            self.rpm.copy(),
+            self.acc_w.copy(),
+        )
+
+    def specific_force_b(self) -> np.ndarray:
+        """What an ideal accelerometer at the CoM reads, body FLU [m/s^2] (+g on z at rest)."""
+        r = quat_to_rotmat(self.q_wb)
+        return r.T @ (self.acc_w - G_W)
+
+
+@dataclass(frozen=True)
+class Wrench:
+    """Aerodynamic force and torque on the airframe (no gravity, no inertial terms).
+
+    ``force_b``/``torque_b`` in body FLU; ``force_w``/``torque_w`` the same vectors in world.
+    Forces act at the centre of mass.
+    """
+
+    force_b: np.ndarray
+    torque_b: np.ndarray
+    force_w: np.ndarray
+    torque_w: np.ndarray
+
+
+# --------------------------------------------------------------------------------------------
+# Motors
+# --------------------------------------------------------------------------------------------
+
+
+def rpm_command(params: AirframeParams, motor_cmds: np.ndarray) -> np.ndarray:
+    """Target speeds [rpm] of normalised commands in [0, 1] (clipped); NaN = stopped (0 rpm)."""
+    u = np.asarray(motor_cmds, dtype=float)
+    stopped = np.isnan(u)
+    u = np.clip(np.where(stopped, 0.0, u), 0.0, 1.0)
+    rpm = params.rpm_min + u * (params.rpm_max - params.rpm_min)
+    return np.where(stopped, 0.0, rpm)
+
+
+def motor_step(
+    params: AirframeParams, rpm: np.ndarray, motor_cmds: np.ndarray, dt: float
+) -> np.ndarray:
+    """Advance the rotor speeds [rpm] by ``dt`` [s]: exact first-order lag to the commanded
+    speed, with ``tau_up_s`` when speeding up and ``tau_down_s`` when slowing down."""
+    target = rpm_command(params, motor_cmds)
+    tau = np.where(target >= rpm, params.tau_up_s, params.tau_down_s)
+    alpha = 1.0 - np.exp(-dt / tau)
+    return rpm + alpha * (target - rpm)
+
+
+def motor_cmd_for_thrust(params: AirframeParams, thrust_n: np.ndarray) -> np.ndarray:
+    """Steady-state command in [0, 1] producing ``thrust_n`` per motor [N] (inverse thrust curve).
+
+    Thrusts below idle give 0 (idle), above maximum give 1.
+    """
+    t = np.clip(np.asarray(thrust_n, dtype=float), 0.0, None)
+    rpm = np.sqrt(t / params.k_thrust)
+    return np.clip((rpm - params.rpm_min) / (params.rpm_max - params.rpm_min), 0.0, 1.0)
+
+
+def hover_thrust_per_motor(params: AirframeParams) -> float:
+    """Per-motor thrust that balances gravity in level flight [N]."""
+    return params.weight_n / 4.0
+
+
+def hover_rpm(params: AirframeParams) -> float:
+    """Rotor speed for hover [rpm]."""
+    return math.sqrt(hover_thrust_per_motor(params) / params.k_thrust)
+
+
+def hover_motor_cmd(params: AirframeParams) -> float:
+    """Normalised motor command for hover (same for the four motors)."""
+    return float(motor_cmd_for_thrust(params, np.array([hover_thrust_per_motor(params)]))[0])
+
+
+def hover_thrust_norm(params: AirframeParams) -> float:
+    """Hover collective thrust as a fraction of full collective thrust (~0.34 = 1 / T/W)."""
+    return params.weight_n / (4.0 * params.thrust_max_n)
+
+
+def hover_state(params: AirframeParams, pos_w: np.ndarray | None = None, yaw: float = 0.0) -> State:
+    """Level, motionless state with the rotors at hover speed, at ``pos_w`` [m]."""
+    p = np.zeros(3) if pos_w is None else np.asarray(pos_w, dtype=float).copy()
+    return State(
+        pos_w=p,
+        q_wb=quat_from_euler(0.0, 0.0, yaw),
+        rpm=np.full(4, hover_rpm(params)),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Aerodynamics and dynamics
+# --------------------------------------------------------------------------------------------
+
+
+def _aero_b(
+    params: AirframeParams,
+    r_wb: np.ndarray,
+    vel_w: np.ndarray,
+    omega_b: np.ndarray,
+    rpm: np.ndarray,
+    wind_w: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Aerodynamic force and torque in body FLU [N, N m]."""
+    thrusts = params.k_thrust * rpm * rpm
+    v_rel_b = r_wb.T @ (vel_w - wind_w)
+    # Rotor drag: opposes the in-plane air-relative velocity, grows with rotor speed.
+    omega_sum = float(np.sum(rpm)) * RPM_TO_RADPS
+    f_rotor = -params.k_rotor_drag * omega_sum * np.array([v_rel_b[0], v_rel_b[1], 0.0])
+    # Body drag, linear + quadratic per axis.
+    c_lin = np.asarray(params.drag_lin)
+    c_quad = np.asarray(params.drag_quad)
+    f_body = -c_lin * v_rel_b - c_quad * np.abs(v_rel_b) * v_rel_b
+    force_b = f_rotor + f_body
+    force_b[2] += float(np.sum(thrusts))
+
+    p = params.rotor_positions_b()
+    s = np.asarray(params.spin_dirs, dtype=float)
+    torque_b = np.array(
+        [
+            float(np.dot(p[:, 1], thrusts)),
+            -float(np.dot(p[:, 0], thrusts)),
+            -params.k_yaw * float(np.dot(s, thrusts)),
+        ]
+    )
+    torque_b -= np.asarray(params.drag_ang) * omega_b
+    return force_b, torque_b
+
+
+def aero_wrench(params: AirframeParams, state: State, wind_w: np.ndarray | None = None) -> Wrench:
+    """Force and torque of rotors and drag on the airframe at ``state`` (rotor speeds as in
+    ``state.rpm``) with world-frame wind ``wind_w`` [m/s]. No gravity, no gyroscopic term.
+
+    For PyBullet: ``applyExternalForce(body, -1, force_w, pos_w, WORLD_FRAME)`` and
+    ``applyExternalTorque(body, -1, torque_w, WORLD_FRAME)`` each physics step.
+    """
+    wind = np.zeros(3) if wind_w is None else np.asarray(wind_w, dtype=float)
+    r = quat_to_rotmat(state.q_wb)
+    f_b, t_b = _aero_b(params, r, state.vel_w, state.omega_b, state.rpm, wind)
+    return Wrench(force_b=f_b, torque_b=t_b, force_w=r @ f_b, torque_w=r @ t_b)
+
+
+def _derivative(
+    params: AirframeParams,
+    inertia: np.ndarray,
+    vel_w: np.ndarray,
+    q_wb: np.ndarray,
+    omega_b: np.ndarray,
+    rpm: np.ndarray,
+    wind_w: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Time derivatives (d pos, d vel, d q, d omega) of the rigid body."""
+    q = quat_normalize(q_wb)
+    r = quat_to_rotmat(q)
+    f_b, t_b = _aero_b(params, r, vel_w, omega_b, rpm, wind_w)
+    acc_w = (r @ f_b) / params.mass_kg + G_W
+    omega_dot = (t_b - _cross(omega_b, inertia * omega_b)) / inertia
+    q_dot = 0.5 * quat_mul(q, np.array([omega_b[0], omega_b[1], omega_b[2], 0.0]))
+    return vel_w, acc_w, q_dot, omega_dot
+
+
+def step(
+    params: AirframeParams,
+    state: State,
+    motor_cmds: np.ndarray,
+    dt: float,
+    wind_w: np.ndarray | None = None,
+) -> State:
+    """Advance ``state`` by ``dt`` [s] under normalised ``motor_cmds`` (4,) and wind [m/s, world].
+
+    Rotor speeds follow their first-order lag exactly; the new speeds are then held over the step
+    (zero-order hold) while the rigid body is integrated with classic RK4. The quaternion is
+    renormalised. Returns a new state; ``state`` is not modified. No ground: see the SITL for
+    contact.
+    """
+    wind = np.zeros(3) if wind_w is None else np.asarray(wind_w, dtype=float)
+    inertia = params.inertia
+    rpm = motor_step(params, state.rpm, motor_cmds, dt)
+
+    p0, v0, q0, w0 = state.pos_w, state.vel_w, state.q_wb, state.omega_b
+    k1 = _derivative(params, inertia, v0, q0, w0, rpm, wind)
+    h = 0.5 * dt
+    k2 = _derivative(params, inertia, v0 + h * k1[1], q0 + h * k1[2], w0 + h * k1[3], rpm, wind)
+    k3 = _derivative(params, inertia, v0 + h * k2[1], q0 + h * k2[2], w0 + h * k2[3], rpm, wind)
+    k4 = _derivative(params, inertia, v0 + dt * k3[1], q0 + dt * k3[2], w0 + dt * k3[3], rpm, wind)
+    c = dt / 6.0
+    pos = p0 + c * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+    vel = v0 + c * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+    q = quat_normalize(q0 + c * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]))
+    omega = w0 + c * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+    acc = (vel - v0) / dt
+    return State(pos_w=pos, vel_w=vel, q_wb=q, omega_b=omega, rpm=rpm, acc_w=acc)

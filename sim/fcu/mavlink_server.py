@@ -1,0 +1,1257 @@
+"""A PX4-SITL-like MAVLink 2 endpoint: a pure protocol/state core and a thin UDP shell.
+
+:class:`FcuCore` is the flight controller's "commander + mavlink" part. It never reads a clock
+and owns no socket: it is given decoded pymavlink messages (with the link they came in on) and
+the time ``t_ns`` and returns the messages to send (:class:`Outgoing`). Each control tick,
+:meth:`FcuCore.update` takes the IMU/attitude sample, runs the local-position estimator, the land
+detector, failsafes and telemetry streams; :meth:`FcuCore.setpoint` and
+:meth:`FcuCore.estimate` then feed :class:`sim.fcu.control.FlightController`.
+
+What it does, like PX4 (see the field notes on what an unmodified MAVSDK client needs):
+
+* HEARTBEAT from sysid 1 / component 1, MAV_AUTOPILOT_PX4, MAV_TYPE_QUADROTOR; base_mode has
+  CUSTOM_MODE_ENABLED (+ SAFETY_ARMED when armed, + PX4's AUTO/GUIDED/STABILIZE flags for the
+  autonomous modes); ``custom_mode = main << 16 | sub << 24`` (:class:`Px4Mode`). A heartbeat is
+  also sent at once on any arming or mode change.
+* COMMAND_LONG / COMMAND_INT answered with COMMAND_ACK addressed to the sender on its link:
+  ARM_DISARM (400), DO_SET_MODE (176), NAV_TAKEOFF (22), NAV_LAND (21), REQUEST_MESSAGE (512:
+  AUTOPILOT_VERSION, HOME_POSITION and every streamed message), REQUEST_AUTOPILOT_CAPABILITIES
+  (520), SET/GET_MESSAGE_INTERVAL (511/510), GET_HOME_POSITION (410); UNSUPPORTED otherwise.
+  Unused parameters may be NaN (MAVSDK sends NaN for them). DO_SET_MODE accepts OFFBOARD,
+  AUTO.LOITER, AUTO.LAND and AUTO.TAKEOFF and denies the RC/mission modes it does not fly.
+  TIMESYNC and PING requests are answered too.
+* Offboard: SET_ATTITUDE_TARGET (body rates + thrust when type_mask bit 7 says "ignore
+  attitude", else attitude + thrust) and SET_POSITION_TARGET_LOCAL_NED (LOCAL_NED,
+  LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED). Any setpoint is proof of life. Switching to
+  OFFBOARD needs a setpoint younger than ``offboard_loss_s``; a position/velocity/acceleration
+  setpoint also needs a valid local position. Without a setpoint for ``offboard_loss_s``
+  (COM_OF_LOSS_T = 1.0 s) the vehicle leaves OFFBOARD: AUTO.LOITER (hold) for
+  ``failsafe_hold_s``, then AUTO.LAND; straight to AUTO.LAND (descend) without local position.
+* Local position (LOCAL_POSITION_NED) comes from the NUC: VISION_POSITION_ESTIMATE or ODOMETRY,
+  fused with the IMU; it is invalid 0.5 s after the last one (position offboard then fails over
+  to AUTO.LAND). ``local_position_source="truth"`` makes the SITL's truth the estimate. A baro
+  height filter (when the sensors give one) keeps the vertical speed for descending/landing
+  without the NUC.
+* Streams per link (rates changeable with SET_MESSAGE_INTERVAL on that link): HEARTBEAT,
+  SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, ATTITUDE_QUATERNION, HIGHRES_IMU,
+  LOCAL_POSITION_NED (only while valid), HOME_POSITION (once set).
+* Auto-disarm 2 s after landing (COM_DISARM_LAND) and 10 s after arming without taking off
+  (COM_DISARM_PRFLT); disarming in the air needs the force magic 21196.
+
+Frames: everything inside is in the stack's world frame (x fwd, y left, z up) / body FLU;
+MAVLink NED/FRD only appear at the message boundary, converted with :mod:`sim.fcu.frames`.
+
+:class:`MavlinkUdpShell` binds one UDP socket per link (PX4 SITL style: the offboard-API link
+sends to 127.0.0.1:14540 until someone talks to it, then answers the last sender), parses,
+calls the core and sends what it returns.
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+import select
+import socket
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.airframe import GRAVITY_MPS2, quat_from_euler, quat_to_euler, quat_to_rotmat
+from sim.fcu import frames
+from sim.fcu.control import (
+    AttitudeSetpoint,
+    ControlParams,
+    Estimate,
+    IdleSetpoint,
+    RateSetpoint,
+    Setpoint,
+    TrajectorySetpoint,
+)
+from sim.fcu.estimator import (
+    EstimatorParams,
+    LandDetector,
+    LandDetectorParams,
+    LandedState,
+    LocalPositionEstimator,
+    VerticalFilter,
+)
+
+MAV = mavlink
+_log = logging.getLogger(__name__)
+FORCE_MAGIC = 21196
+"""param2 of ARM_DISARM that forces arming/disarming (PX4/MAVLink convention)."""
+
+# Message ids used below
+MSG_HEARTBEAT = MAV.MAVLINK_MSG_ID_HEARTBEAT
+MSG_SYS_STATUS = MAV.MAVLINK_MSG_ID_SYS_STATUS
+MSG_ATTITUDE = MAV.MAVLINK_MSG_ID_ATTITUDE
+MSG_ATTITUDE_QUATERNION = MAV.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+MSG_LOCAL_POSITION_NED = MAV.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+MSG_HIGHRES_IMU = MAV.MAVLINK_MSG_ID_HIGHRES_IMU
+MSG_EXTENDED_SYS_STATE = MAV.MAVLINK_MSG_ID_EXTENDED_SYS_STATE
+MSG_HOME_POSITION = MAV.MAVLINK_MSG_ID_HOME_POSITION
+MSG_AUTOPILOT_VERSION = MAV.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+
+# Deprecated NED-like frames PX4 still accepts in ODOMETRY (not in the current common.xml).
+_MAV_FRAME_MOCAP_NED = 14
+_MAV_FRAME_VISION_NED = 16
+_MAV_FRAME_ESTIM_NED = 18
+_LOCAL_FRAMES = {
+    MAV.MAV_FRAME_LOCAL_NED,
+    MAV.MAV_FRAME_LOCAL_FRD,
+    _MAV_FRAME_MOCAP_NED,
+    _MAV_FRAME_VISION_NED,
+    _MAV_FRAME_ESTIM_NED,
+}
+
+
+class Px4Mode(enum.Enum):
+    """PX4 flight modes as ``(main_mode, sub_mode)`` of ``px4_custom_mode``."""
+
+    MANUAL = (1, 0)
+    ALTCTL = (2, 0)
+    POSCTL = (3, 0)
+    AUTO_READY = (4, 1)
+    AUTO_TAKEOFF = (4, 2)
+    AUTO_LOITER = (4, 3)
+    AUTO_MISSION = (4, 4)
+    AUTO_RTL = (4, 5)
+    AUTO_LAND = (4, 6)
+    ACRO = (5, 0)
+    OFFBOARD = (6, 0)
+    STABILIZED = (7, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT ``custom_mode``: ``main << 16 | sub << 24``."""
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @classmethod
+    def from_custom_mode(cls, custom_mode: int) -> Px4Mode | None:
+        """Mode of a HEARTBEAT ``custom_mode`` (None if unknown)."""
+        return cls.from_main_sub((custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+    @classmethod
+    def from_main_sub(cls, main: int, sub: int) -> Px4Mode | None:
+        """Mode of DO_SET_MODE's param2/param3 (None if unknown; the sub-mode only matters
+        for AUTO)."""
+        if main != 4:
+            sub = 0
+        for m in cls:
+            if m.value == (main, sub):
+                return m
+        return None
+
+    @property
+    def is_auto(self) -> bool:
+        """Autonomous mode (AUTO.* or OFFBOARD)."""
+        return self.value[0] in (4, 6)
+
+
+SUPPORTED_MODES = frozenset(
+    {Px4Mode.OFFBOARD, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_LAND, Px4Mode.AUTO_TAKEOFF}
+)
+"""Modes this SITL flies; the others (RC modes, mission, RTL) are denied."""
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """One MAVLink link (one PX4 ``mavlink`` instance): its name and default stream rates."""
+
+    name: str
+    streams_hz: dict[int, float] = field(default_factory=dict)
+    """Message id -> rate [Hz]. HEARTBEAT is always streamed (at ``FcuConfig.heartbeat_hz``)
+    unless listed here with rate 0."""
+
+
+API_STREAMS: dict[int, float] = {
+    MSG_SYS_STATUS: 5.0,
+    MSG_EXTENDED_SYS_STATE: 5.0,
+    MSG_ATTITUDE: 20.0,
+    MSG_ATTITUDE_QUATERNION: 50.0,
+    MSG_HIGHRES_IMU: 50.0,
+    MSG_LOCAL_POSITION_NED: 30.0,
+    MSG_HOME_POSITION: 1.0,
+}
+"""Default streams of the offboard-API link (PX4's "onboard"-like rates, trimmed)."""
+
+NUC_STREAMS: dict[int, float] = {
+    MSG_SYS_STATUS: 5.0,
+    MSG_EXTENDED_SYS_STATE: 5.0,
+    MSG_ATTITUDE_QUATERNION: 100.0,
+    MSG_HIGHRES_IMU: 100.0,
+    MSG_LOCAL_POSITION_NED: 50.0,
+    MSG_HOME_POSITION: 1.0,
+}
+"""Default streams of the NUC bridge link (100 Hz like MRS's Pixhawk -> NUC streams)."""
+
+STREAMABLE = frozenset(
+    {
+        MSG_HEARTBEAT,
+        MSG_SYS_STATUS,
+        MSG_EXTENDED_SYS_STATE,
+        MSG_ATTITUDE,
+        MSG_ATTITUDE_QUATERNION,
+        MSG_HIGHRES_IMU,
+        MSG_LOCAL_POSITION_NED,
+        MSG_HOME_POSITION,
+    }
+)
+
+
+@dataclass(frozen=True)
+class FcuConfig:
+    """Configuration of :class:`FcuCore` (PX4 parameter names in brackets)."""
+
+    system_id: int = 1
+    component_id: int = 1
+    links: tuple[LinkConfig, ...] = (
+        LinkConfig("api", dict(API_STREAMS)),
+        LinkConfig("nuc", dict(NUC_STREAMS)),
+    )
+    heartbeat_hz: float = 1.0
+    offboard_loss_s: float = 1.0
+    """[COM_OF_LOSS_T] setpoint silence that ends OFFBOARD [s]."""
+    failsafe_hold_s: float = 5.0
+    """How long the offboard-loss failsafe holds before it lands [s]."""
+    disarm_land_s: float = 2.0
+    """[COM_DISARM_LAND] auto-disarm this long after landing; <= 0 disables [s]."""
+    disarm_preflight_s: float = 10.0
+    """[COM_DISARM_PRFLT] auto-disarm if not taken off this long after arming; <= 0 disables."""
+    land_speed_mps: float = 0.7
+    """[MPC_LAND_SPEED] descent speed in AUTO.LAND [m/s]."""
+    takeoff_alt_m: float = 2.5
+    """[MIS_TAKEOFF_ALT] climb of AUTO.TAKEOFF when NAV_TAKEOFF gives no altitude [m]."""
+    descend_thrust_ratio: float = 0.92
+    """Thrust (of hover) of the descend fallback without local position and without baro."""
+    descend_vz_gain: float = 5.0
+    """Vertical-speed gain of the descend fallback on the baro estimate [1/s]."""
+    local_position_source: str = "nuc"
+    """``"nuc"``: from VISION_POSITION_ESTIMATE / ODOMETRY (as on the real drone);
+    ``"truth"``: the simulator's truth (SITL convenience, needs truth in the sensors)."""
+    initial_mode: Px4Mode = Px4Mode.AUTO_LOITER
+    control: ControlParams = field(default_factory=ControlParams)
+    """The control parameters (hover thrust, limits) the commander plans with."""
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    land_detector: LandDetectorParams = field(default_factory=LandDetectorParams)
+    battery_voltage_v: float = 24.0
+    flight_sw_version: tuple[int, int, int] = (1, 15, 0)
+    uid: int = 0xAD17_0001
+
+
+@dataclass(frozen=True)
+class FcuSensors:
+    """One sample of what the flight controller measures (world / body FLU, SI units).
+
+    ``q_wb`` (x, y, z, w) is the attitude estimate (truth in SITL), ``omega_b`` the gyro [rad/s],
+    ``specific_force_b`` the accelerometer [m/s^2] (+g on z at rest). ``truth_*`` are only used
+    with ``local_position_source="truth"``; ``baro_alt_m`` keeps a height/vertical-speed estimate
+    without the NUC (descend and land detection).
+    """
+
+    q_wb: np.ndarray
+    omega_b: np.ndarray
+    specific_force_b: np.ndarray
+    truth_pos_w: np.ndarray | None = None
+    truth_vel_w: np.ndarray | None = None
+    baro_alt_m: float | None = None
+    """Barometric altitude above the boot reference [m, up]; None = no barometer."""
+
+
+@dataclass(frozen=True)
+class Outgoing:
+    """A message to send: on ``link`` (a link name), or on every link when ``link`` is None."""
+
+    msg: mavlink.MAVLink_message
+    link: str | None = None
+
+
+@dataclass
+class _Stream:
+    interval_ns: int
+    next_ns: int
+
+
+@dataclass
+class _Command:
+    """COMMAND_LONG and COMMAND_INT reduced to what the handlers need."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    src_system: int
+    src_component: int
+    link: str
+
+
+def _iparam(x: float, default: int = 0) -> int:
+    """Integer value of a command parameter; MAVSDK sends NaN for unused ones."""
+    try:
+        return round(float(x)) if math.isfinite(float(x)) else default
+    except (TypeError, ValueError):
+        return default
+
+
+def _fparam(x: float, default: float = 0.0) -> float:
+    """Float value of a command parameter; NaN -> ``default``."""
+    try:
+        return float(x) if math.isfinite(float(x)) else default
+    except (TypeError, ValueError):
+        return default
+
+
+def _ack(cmd: _Command, result: int) -> Outgoing:
+    return Outgoing(
+        MAV.MAVLink_command_ack_message(
+            cmd.command, result, 0, 0, cmd.src_system, cmd.src_component
+        ),
+        cmd.link,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Setpoint decoding (pure functions, unit-tested)
+# --------------------------------------------------------------------------------------------
+
+
+def attitude_target_to_setpoint(
+    msg: mavlink.MAVLink_set_attitude_target_message, last_thrust: float = 0.0
+) -> RateSetpoint | AttitudeSetpoint | None:
+    """SET_ATTITUDE_TARGET (NED/FRD, MAVLink ``q = [w, x, y, z]``) -> a stack setpoint (FLU).
+
+    type_mask bit 7 (128) ignores the attitude -> :class:`RateSetpoint`; otherwise an
+    :class:`AttitudeSetpoint` with the (not ignored) body rates as feed-forward. Bit 6 (64)
+    ignores thrust (the last thrust is kept). Ignored or non-finite rates count as 0. None for an
+    unusable message (non-finite attitude or thrust).
+    """
+    mask = int(msg.type_mask)
+    thrust = last_thrust if mask & MAV.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE else msg.thrust
+    if not math.isfinite(thrust):
+        return None
+    thrust = min(max(float(thrust), 0.0), 1.0)
+    rates_frd = [msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]
+    for bit, i in ((1, 0), (2, 1), (4, 2)):
+        if mask & bit or not math.isfinite(rates_frd[i]):
+            rates_frd[i] = 0.0
+    rates_b = tuple(float(x) for x in frames.frd_to_flu(rates_frd))
+    if mask & MAV.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+        return RateSetpoint(rates_b=rates_b, thrust_norm=thrust)  # type: ignore[arg-type]
+    q_ned = frames.wxyz_to_xyzw(msg.q)
+    n = float(np.linalg.norm(q_ned))
+    if not math.isfinite(n) or n < 1e-6:
+        return None
+    q_wb = frames.quat_ned_frd_to_wb(q_ned / n)
+    return AttitudeSetpoint(
+        q_wb=tuple(float(x) for x in q_wb),  # type: ignore[arg-type]
+        thrust_norm=thrust,
+        rates_ff_b=rates_b,  # type: ignore[arg-type]
+    )
+
+
+def _masked(values: Sequence[float], mask: int, bits: Sequence[int]) -> np.ndarray:
+    return np.array(
+        [
+            math.nan if (mask & b) or not math.isfinite(v) else float(v)
+            for v, b in zip(values, bits, strict=True)
+        ]
+    )
+
+
+def position_target_to_setpoint(
+    msg: mavlink.MAVLink_set_position_target_local_ned_message,
+    pos_w: np.ndarray | None,
+    yaw_w: float,
+) -> TrajectorySetpoint | None:
+    """SET_POSITION_TARGET_LOCAL_NED -> :class:`TrajectorySetpoint` in the world frame.
+
+    ``pos_w`` [m, world] and ``yaw_w`` [rad] are the current estimate, needed by the offset and
+    body frames (an offset position without ``pos_w`` is dropped). Ignored (type_mask) and
+    non-finite fields become NaN. Returns None for unsupported frames and force setpoints.
+    """
+    mask = int(msg.type_mask)
+    frame = int(msg.coordinate_frame)
+    if mask & MAV.POSITION_TARGET_TYPEMASK_FORCE_SET:
+        return None
+    if frame not in (
+        MAV.MAV_FRAME_LOCAL_NED,
+        MAV.MAV_FRAME_LOCAL_OFFSET_NED,
+        MAV.MAV_FRAME_BODY_NED,
+        MAV.MAV_FRAME_BODY_OFFSET_NED,
+    ):
+        return None
+    pos = _masked((msg.x, msg.y, msg.z), mask, (1, 2, 4))
+    vel = _masked((msg.vx, msg.vy, msg.vz), mask, (8, 16, 32))
+    acc = _masked((msg.afx, msg.afy, msg.afz), mask, (64, 128, 256))
+    yaw_ned_now = frames.yaw_flu_to_ned(yaw_w)
+    if frame in (MAV.MAV_FRAME_BODY_NED, MAV.MAV_FRAME_BODY_OFFSET_NED):
+        c, s = math.cos(yaw_ned_now), math.sin(yaw_ned_now)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        # NaN-safe rotation: rotate the horizontal pair only if both are given
+        for v in (pos, vel, acc):
+            if np.all(np.isfinite(v[:2])):
+                v[:2] = rot[:2, :2] @ v[:2]
+            else:
+                v[:2] = math.nan
+    if frame != MAV.MAV_FRAME_LOCAL_NED:
+        if pos_w is None:
+            pos[:] = math.nan
+        else:
+            pos = pos + frames.flu_to_ned(pos_w)
+    yaw = math.nan
+    yaw_rate = math.nan
+    if not mask & MAV.POSITION_TARGET_TYPEMASK_YAW_IGNORE and math.isfinite(msg.yaw):
+        yaw = frames.wrap_pi(frames.yaw_ned_to_flu(float(msg.yaw)))
+    if not mask & MAV.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE and math.isfinite(msg.yaw_rate):
+        yaw_rate = -float(msg.yaw_rate)
+    return TrajectorySetpoint(
+        pos_w=tuple(float(x) for x in frames.ned_to_flu(pos)),  # type: ignore[arg-type]
+        vel_w=tuple(float(x) for x in frames.ned_to_flu(vel)),  # type: ignore[arg-type]
+        acc_w=tuple(float(x) for x in frames.ned_to_flu(acc)),  # type: ignore[arg-type]
+        yaw=yaw,
+        yaw_rate=yaw_rate,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The core
+# --------------------------------------------------------------------------------------------
+
+
+class FcuCore:
+    """Pure MAVLink protocol + commander state machine (see module doc). Not thread-safe."""
+
+    def __init__(self, config: FcuConfig | None = None, t_ns: int = 0) -> None:
+        self.cfg = config or FcuConfig()
+        self.boot_ns = t_ns
+        self.t_ns = t_ns
+        self.armed = False
+        self.mode: Px4Mode = self.cfg.initial_mode
+        self.failsafe: str | None = None
+        """Why a failsafe is active ("offboard_loss", "position_loss"), or None."""
+        self.estimator = LocalPositionEstimator(self.cfg.estimator)
+        self.land_detector = LandDetector(self.cfg.land_detector)
+        self.baro = VerticalFilter()
+        self.offboard_setpoint: RateSetpoint | AttitudeSetpoint | TrajectorySetpoint | None = None
+        self.last_setpoint_ns: int | None = None
+        self.home_w: np.ndarray | None = None
+        self.home_yaw = 0.0
+        self._hold_pos_w = np.zeros(3)
+        self._hold_yaw = 0.0
+        self._mode_since_ns = t_ns
+        self._armed_ns: int | None = None
+        self._landed_since_ns: int | None = None
+        self._takeoff_target_z: float | None = None
+        self._last_thrust = 0.0
+        self._sensors: FcuSensors | None = None
+        self.vision_q_wb: np.ndarray | None = None
+        """Last attitude the NUC reported (x, y, z, w; kept for diagnostics, not fused)."""
+        self._streams: dict[str, dict[int, _Stream]] = {}
+        self._defaults: dict[str, dict[int, float]] = {}
+        for link in self.cfg.links:
+            rates = {MSG_HEARTBEAT: self.cfg.heartbeat_hz, **link.streams_hz}
+            self._defaults[link.name] = rates
+            self._streams[link.name] = {
+                mid: _Stream(int(1e9 / hz), t_ns) for mid, hz in rates.items() if hz > 0.0
+            }
+        self.unhandled: dict[str, int] = {}
+        """Count of received message types nobody handles (diagnostics)."""
+
+    # ------------------------------------------------------------------ state queries
+
+    @property
+    def link_names(self) -> tuple[str, ...]:
+        """Names of the configured links."""
+        return tuple(link.name for link in self.cfg.links)
+
+    @property
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE as reported in EXTENDED_SYS_STATE."""
+        if not self.armed or self.land_detector.landed:
+            return LandedState.ON_GROUND
+        if self.mode == Px4Mode.AUTO_TAKEOFF:
+            return LandedState.TAKEOFF
+        if self.mode == Px4Mode.AUTO_LAND:
+            return LandedState.LANDING
+        return LandedState.IN_AIR
+
+    @property
+    def landed(self) -> bool:
+        """True while the land detector says ON_GROUND (always when disarmed)."""
+        return not self.armed or self.land_detector.landed
+
+    def local_position_valid(self, t_ns: int | None = None) -> bool:
+        """True while the local position estimate is valid."""
+        return self.estimator.valid(self.t_ns if t_ns is None else t_ns)
+
+    def custom_mode(self) -> int:
+        """HEARTBEAT custom_mode of the current mode."""
+        return self.mode.custom_mode
+
+    def base_mode(self) -> int:
+        """HEARTBEAT base_mode (PX4's flag set)."""
+        bm = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            bm |= MAV.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.mode.is_auto:
+            bm |= (
+                MAV.MAV_MODE_FLAG_AUTO_ENABLED
+                | MAV.MAV_MODE_FLAG_GUIDED_ENABLED
+                | MAV.MAV_MODE_FLAG_STABILIZE_ENABLED
+            )
+        return bm
+
+    def _yaw(self) -> float:
+        if self._sensors is None:
+            return 0.0
+        return quat_to_euler(self._sensors.q_wb)[2]
+
+    def estimate(self) -> Estimate:
+        """The estimate the control loops fly on (world/FLU)."""
+        s = self._sensors
+        q = np.array([0.0, 0.0, 0.0, 1.0]) if s is None else s.q_wb
+        w = np.zeros(3) if s is None else s.omega_b
+        if self.local_position_valid():
+            return Estimate(q, w, self.estimator.pos_w.copy(), self.estimator.vel_w.copy())
+        return Estimate(q, w)
+
+    def _descend(self) -> AttitudeSetpoint:
+        """Level attitude, thrust from the baro vertical speed (or a fixed fraction of hover)."""
+        hover = self.cfg.control.hover_thrust_norm
+        if self.baro.valid:
+            vz_sp = -self.cfg.land_speed_mps
+            acc = self.cfg.descend_vz_gain * (vz_sp - self.baro.vz)
+            thrust = hover * (1.0 + acc / GRAVITY_MPS2)
+            thrust = min(max(thrust, self.cfg.control.thr_min), 1.5 * hover)
+        else:
+            thrust = self.cfg.descend_thrust_ratio * hover
+        q = quat_from_euler(0.0, 0.0, self._yaw())
+        return AttitudeSetpoint(
+            q_wb=(float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust_norm=thrust
+        )
+
+    def setpoint(self) -> Setpoint | None:
+        """What the control loops should fly now (None = motors stopped)."""
+        if not self.armed:
+            return None
+        mode = self.mode
+        landed = self.land_detector.landed
+        if mode == Px4Mode.OFFBOARD and self.offboard_setpoint is not None:
+            return self.offboard_setpoint
+        if mode == Px4Mode.AUTO_TAKEOFF and self._takeoff_target_z is not None:
+            p = self._hold_pos_w
+            return TrajectorySetpoint(
+                pos_w=(float(p[0]), float(p[1]), self._takeoff_target_z), yaw=self._hold_yaw
+            )
+        if landed:
+            return IdleSetpoint()
+        if mode == Px4Mode.AUTO_LAND:
+            if self.local_position_valid():
+                p = self._hold_pos_w
+                return TrajectorySetpoint(
+                    pos_w=(float(p[0]), float(p[1]), math.nan),
+                    vel_w=(math.nan, math.nan, -self.cfg.land_speed_mps),
+                    yaw=self._hold_yaw,
+                )
+            return self._descend()
+        # AUTO_LOITER (and any other mode): hold position, or descend without one
+        if self.local_position_valid():
+            p = self._hold_pos_w
+            return TrajectorySetpoint(
+                pos_w=(float(p[0]), float(p[1]), float(p[2])), yaw=self._hold_yaw
+            )
+        return self._descend()
+
+    # ------------------------------------------------------------------ inputs
+
+    def handle(self, msg: mavlink.MAVLink_message, link: str, t_ns: int) -> list[Outgoing]:
+        """Process one decoded message received on ``link`` at ``t_ns``; return the replies."""
+        self.t_ns = max(self.t_ns, t_ns)
+        mtype = msg.get_type()
+        if mtype == "COMMAND_LONG":
+            if not self._for_me(msg.target_system, msg.target_component):
+                return []
+            cmd = _Command(
+                int(msg.command),
+                (
+                    msg.param1,
+                    msg.param2,
+                    msg.param3,
+                    msg.param4,
+                    msg.param5,
+                    msg.param6,
+                    msg.param7,
+                ),
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                link,
+            )
+            return self._command(cmd, t_ns)
+        if mtype == "COMMAND_INT":
+            if not self._for_me(msg.target_system, msg.target_component):
+                return []
+            cmd = _Command(
+                int(msg.command),
+                (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z),
+                msg.get_srcSystem(),
+                msg.get_srcComponent(),
+                link,
+            )
+            return self._command(cmd, t_ns)
+        if mtype == "SET_ATTITUDE_TARGET":
+            if not self._for_me(msg.target_system, msg.target_component):
+                return []
+            self.last_setpoint_ns = t_ns
+            last = getattr(self.offboard_setpoint, "thrust_norm", 0.0)
+            sp = attitude_target_to_setpoint(msg, last)
+            if sp is not None:
+                self.offboard_setpoint = sp
+            return []
+        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            if not self._for_me(msg.target_system, msg.target_component):
+                return []
+            self.last_setpoint_ns = t_ns
+            pos = self.estimator.pos_w.copy() if self.local_position_valid(t_ns) else None
+            sp = position_target_to_setpoint(msg, pos, self._yaw())
+            if sp is not None:
+                self.offboard_setpoint = sp
+            return []
+        if mtype == "VISION_POSITION_ESTIMATE":
+            if self.cfg.local_position_source == "nuc":
+                self.estimator.update_position(t_ns, frames.ned_to_flu([msg.x, msg.y, msg.z]))
+                self.vision_q_wb = frames.quat_ned_frd_to_wb(
+                    quat_from_euler(msg.roll, msg.pitch, msg.yaw)
+                )
+            return []
+        if mtype == "ODOMETRY":
+            if self.cfg.local_position_source == "nuc":
+                self._odometry(msg, t_ns)
+            return []
+        if mtype == "TIMESYNC":
+            if msg.tc1 == 0:
+                return [Outgoing(MAV.MAVLink_timesync_message(t_ns, msg.ts1), link)]
+            return []
+        if mtype == "PING":
+            if msg.target_system == 0 and msg.target_component == 0:  # a request, not a reply
+                reply = MAV.MAVLink_ping_message(
+                    msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+                return [Outgoing(reply, link)]
+            return []
+        if mtype in ("HEARTBEAT", "BAD_DATA"):
+            return []
+        self.unhandled[mtype] = self.unhandled.get(mtype, 0) + 1
+        return []
+
+    def _for_me(self, target_system: int, target_component: int) -> bool:
+        return target_system in (0, self.cfg.system_id) and target_component in (
+            0,
+            self.cfg.component_id,
+        )
+
+    def _odometry(self, msg: mavlink.MAVLink_odometry_message, t_ns: int) -> None:
+        if int(msg.frame_id) not in _LOCAL_FRAMES:
+            return
+        pos_w = frames.ned_to_flu([msg.x, msg.y, msg.z])
+        vel_ned = np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        vel_w: np.ndarray | None = None
+        if np.all(np.isfinite(vel_ned)):
+            child = int(msg.child_frame_id)
+            if child == MAV.MAV_FRAME_BODY_FRD:
+                q = frames.wxyz_to_xyzw(msg.q)
+                if np.all(np.isfinite(q)) and np.linalg.norm(q) > 1e-6:
+                    r_ned_frd = quat_to_rotmat(q / np.linalg.norm(q))
+                    vel_w = frames.ned_to_flu(r_ned_frd @ vel_ned)
+                elif self._sensors is not None:
+                    vel_w = quat_to_rotmat(self._sensors.q_wb) @ frames.frd_to_flu(vel_ned)
+            elif child in _LOCAL_FRAMES:
+                vel_w = frames.ned_to_flu(vel_ned)
+        self.estimator.update_position(t_ns, pos_w, vel_w)
+
+    # ------------------------------------------------------------------ commands
+
+    def _command(self, cmd: _Command, t_ns: int) -> list[Outgoing]:
+        c = cmd.command
+        p = cmd.params
+        if c == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+            arm = _iparam(p[0]) == 1
+            return self._arm_disarm(cmd, t_ns, arm=arm, force=_iparam(p[1]) == FORCE_MAGIC)
+        if c == MAV.MAV_CMD_DO_SET_MODE:
+            if not _iparam(p[0]) & MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                return [_ack(cmd, MAV.MAV_RESULT_DENIED)]
+            mode = Px4Mode.from_main_sub(_iparam(p[1]), _iparam(p[2]))
+            if mode is None or mode not in SUPPORTED_MODES:
+                return [_ack(cmd, MAV.MAV_RESULT_DENIED)]
+            if mode == self.mode:
+                return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+            reason = self._mode_refusal(mode, t_ns)
+            if reason is not None:
+                return [_ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED), self._text(reason, 4)]
+            out = [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+            out += self._set_mode(mode, t_ns)
+            return out
+        if c == MAV.MAV_CMD_NAV_TAKEOFF:
+            if not self.armed or not self.land_detector.landed:
+                return [_ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED)]
+            if not self.local_position_valid(t_ns):
+                return [
+                    _ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED),
+                    self._text("Takeoff denied: no local position", 4),
+                ]
+            out = [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+            out += self._set_mode(Px4Mode.AUTO_TAKEOFF, t_ns)
+            return out
+        if c == MAV.MAV_CMD_NAV_LAND:
+            out = [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+            if self.mode != Px4Mode.AUTO_LAND:
+                out += self._set_mode(Px4Mode.AUTO_LAND, t_ns)
+            return out
+        if c == MAV.MAV_CMD_REQUEST_MESSAGE:
+            return self._request_message(cmd, _iparam(p[0]), t_ns)
+        if c == MAV.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return self._request_message(cmd, MSG_AUTOPILOT_VERSION, t_ns)
+        if c == MAV.MAV_CMD_GET_HOME_POSITION:
+            return self._request_message(cmd, MSG_HOME_POSITION, t_ns)
+        if c == MAV.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_message_interval(cmd, _iparam(p[0]), _fparam(p[1]), t_ns)
+        if c == MAV.MAV_CMD_GET_MESSAGE_INTERVAL:
+            mid = _iparam(p[0])
+            st = self._streams.get(cmd.link, {}).get(mid)
+            interval_us = -1 if st is None else st.interval_ns // 1000
+            if mid not in STREAMABLE:
+                interval_us = 0
+            return [
+                _ack(cmd, MAV.MAV_RESULT_ACCEPTED),
+                Outgoing(MAV.MAVLink_message_interval_message(mid, interval_us), cmd.link),
+            ]
+        return [_ack(cmd, MAV.MAV_RESULT_UNSUPPORTED)]
+
+    def _arm_disarm(self, cmd: _Command, t_ns: int, arm: bool, force: bool) -> list[Outgoing]:
+        if arm:
+            if self.armed:
+                return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+            if self.mode == Px4Mode.OFFBOARD and not self._offboard_ok(t_ns) and not force:
+                return [
+                    _ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED),
+                    self._text("Arming denied: offboard setpoints missing", 4),
+                ]
+            self.armed = True
+            self._armed_ns = t_ns
+            self._landed_since_ns = None
+            self.land_detector.state = LandedState.ON_GROUND
+            self.land_detector.has_flown = False
+            if self.local_position_valid(t_ns):
+                self.home_w = self.estimator.pos_w.copy()
+                self.home_yaw = self._yaw()
+            self._capture_hold()
+            return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED), self._heartbeat(), self._text("Armed", 6)]
+        if not self.armed:
+            return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+        if not self.land_detector.landed and not force:
+            return [
+                _ack(cmd, MAV.MAV_RESULT_DENIED),
+                self._text("Disarming denied: not landed", 4),
+            ]
+        out = [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+        out += self._disarm("Disarmed")
+        return out
+
+    def _disarm(self, reason: str) -> list[Outgoing]:
+        self.armed = False
+        self._armed_ns = None
+        self._landed_since_ns = None
+        self.land_detector.state = LandedState.ON_GROUND
+        # PX4 falls back to Hold after a landing / failsafe once disarmed
+        if self.mode in (Px4Mode.AUTO_LAND, Px4Mode.AUTO_TAKEOFF):
+            self.mode = Px4Mode.AUTO_LOITER
+        self.failsafe = None
+        return [self._heartbeat(), self._text(reason, 6)]
+
+    def _offboard_ok(self, t_ns: int) -> bool:
+        return (
+            self.last_setpoint_ns is not None
+            and self.offboard_setpoint is not None
+            and (t_ns - self.last_setpoint_ns) <= self.cfg.offboard_loss_s * 1e9
+        )
+
+    def _mode_refusal(self, mode: Px4Mode, t_ns: int) -> str | None:
+        """Why ``mode`` cannot be entered now (None: it can)."""
+        if mode == Px4Mode.OFFBOARD:
+            if not self._offboard_ok(t_ns):
+                return "Switching to Offboard denied: no setpoints"
+            if isinstance(self.offboard_setpoint, TrajectorySetpoint) and not (
+                self.local_position_valid(t_ns)
+            ):
+                return "Switching to Offboard denied: no local position"
+        if mode in (Px4Mode.AUTO_LOITER, Px4Mode.AUTO_TAKEOFF) and not self.local_position_valid(
+            t_ns
+        ):
+            return f"Switching to {mode.name} denied: no local position"
+        if mode == Px4Mode.AUTO_TAKEOFF and not (self.armed and self.land_detector.landed):
+            return "Takeoff denied: not armed and landed"
+        return None
+
+    def _capture_hold(self) -> None:
+        if self.local_position_valid():
+            self._hold_pos_w = self.estimator.pos_w.copy()
+        self._hold_yaw = self._yaw()
+
+    def _set_mode(self, mode: Px4Mode, t_ns: int, failsafe: str | None = None) -> list[Outgoing]:
+        self.mode = mode
+        self._mode_since_ns = t_ns
+        self.failsafe = failsafe
+        self._capture_hold()
+        if mode == Px4Mode.AUTO_TAKEOFF:
+            self._takeoff_target_z = float(self.estimator.pos_w[2] + self.cfg.takeoff_alt_m)
+        out = [self._heartbeat()]
+        if failsafe is not None:
+            out.append(self._text(f"Failsafe ({failsafe}): {mode.name}", 2))
+        return out
+
+    def _request_message(self, cmd: _Command, mid: int, t_ns: int) -> list[Outgoing]:
+        if mid == MSG_AUTOPILOT_VERSION:
+            return [
+                _ack(cmd, MAV.MAV_RESULT_ACCEPTED),
+                Outgoing(self._autopilot_version(), cmd.link),
+            ]
+        if mid == MSG_HOME_POSITION:
+            if self.home_w is None:
+                return [_ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED)]
+            return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED), Outgoing(self._home_position(), cmd.link)]
+        if mid in STREAMABLE:
+            m = self._build(mid, t_ns)
+            if m is None:
+                return [_ack(cmd, MAV.MAV_RESULT_TEMPORARILY_REJECTED)]
+            return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED), Outgoing(m, cmd.link)]
+        return [_ack(cmd, MAV.MAV_RESULT_UNSUPPORTED)]
+
+    def _set_message_interval(
+        self, cmd: _Command, mid: int, interval_us: float, t_ns: int
+    ) -> list[Outgoing]:
+        streams = self._streams.get(cmd.link)
+        if streams is None or mid not in STREAMABLE:
+            return [_ack(cmd, MAV.MAV_RESULT_DENIED)]
+        if interval_us < 0:
+            streams.pop(mid, None)
+        else:
+            if interval_us == 0:
+                hz = self._defaults[cmd.link].get(mid, 0.0)
+                if hz <= 0.0:
+                    streams.pop(mid, None)
+                    return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+                interval_ns = int(1e9 / hz)
+            else:
+                interval_ns = int(interval_us * 1000)
+            streams[mid] = _Stream(max(interval_ns, 1_000_000), t_ns)
+        return [_ack(cmd, MAV.MAV_RESULT_ACCEPTED)]
+
+    # ------------------------------------------------------------------ periodic
+
+    def update(
+        self, t_ns: int, sensors: FcuSensors, thrust_norm_cmd: float | None = None
+    ) -> list[Outgoing]:
+        """One tick at ``t_ns``: estimator, land detector, failsafes, auto-disarm, streams.
+
+        ``thrust_norm_cmd`` is the collective thrust the control loop commanded last tick.
+        """
+        self.t_ns = max(self.t_ns, t_ns)
+        self._sensors = sensors
+        if thrust_norm_cmd is not None:
+            self._last_thrust = thrust_norm_cmd
+        out: list[Outgoing] = []
+
+        # estimation
+        if self.cfg.local_position_source == "truth":
+            if sensors.truth_pos_w is not None and sensors.truth_vel_w is not None:
+                self.estimator.set_truth(t_ns, sensors.truth_pos_w, sensors.truth_vel_w)
+        else:
+            self.estimator.predict(t_ns, sensors.q_wb, sensors.specific_force_b)
+        acc_z = float((quat_to_rotmat(sensors.q_wb) @ sensors.specific_force_b)[2]) - GRAVITY_MPS2
+        self.baro.update(t_ns, acc_z, sensors.baro_alt_m)
+        pos_valid = self.local_position_valid(t_ns)
+        if pos_valid and self.home_w is None and not self.armed:
+            self.home_w = self.estimator.pos_w.copy()  # PX4 sets home on the first valid fix
+            self.home_yaw = self._yaw()
+        vz: float | None = None
+        if pos_valid:
+            vz = float(self.estimator.vel_w[2])
+        elif self.baro.valid:
+            vz = self.baro.vz
+        was_landed = self.land_detector.landed
+        self.land_detector.update(
+            t_ns,
+            self.armed,
+            self._last_thrust,
+            self.cfg.control.hover_thrust_norm,
+            sensors.omega_b,
+            sensors.specific_force_b,
+            vz,
+        )
+        if was_landed != self.land_detector.landed:
+            self._landed_since_ns = t_ns if self.land_detector.landed else None
+            if not self.land_detector.landed:
+                out.append(self._text("Takeoff detected", 6))
+            else:
+                out.append(self._text("Landing detected", 6))
+
+        if self.armed:
+            out += self._mode_logic(t_ns, pos_valid)
+
+        out += self._streams_due(t_ns)
+        return out
+
+    def _mode_logic(self, t_ns: int, pos_valid: bool) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        cfg = self.cfg
+        # offboard loss / position loss
+        if self.mode == Px4Mode.OFFBOARD:
+            if not self._offboard_ok(t_ns):
+                target = Px4Mode.AUTO_LOITER if pos_valid else Px4Mode.AUTO_LAND
+                out += self._set_mode(target, t_ns, failsafe="offboard_loss")
+            elif isinstance(self.offboard_setpoint, TrajectorySetpoint) and not pos_valid:
+                out += self._set_mode(Px4Mode.AUTO_LAND, t_ns, failsafe="position_loss")
+        elif (
+            self.mode in (Px4Mode.AUTO_LOITER, Px4Mode.AUTO_TAKEOFF)
+            and not pos_valid
+            and not self.land_detector.landed
+        ):
+            out += self._set_mode(Px4Mode.AUTO_LAND, t_ns, failsafe="position_loss")
+        if (
+            self.mode == Px4Mode.AUTO_LOITER
+            and self.failsafe == "offboard_loss"
+            and t_ns - self._mode_since_ns >= cfg.failsafe_hold_s * 1e9
+        ):
+            out += self._set_mode(Px4Mode.AUTO_LAND, t_ns, failsafe="offboard_loss")
+        if (
+            self.mode == Px4Mode.AUTO_TAKEOFF
+            and self._takeoff_target_z is not None
+            and pos_valid
+            and abs(float(self.estimator.pos_w[2]) - self._takeoff_target_z) < 0.15
+        ):
+            out += self._set_mode(Px4Mode.AUTO_LOITER, t_ns)
+        # auto-disarm
+        landed = self.land_detector.landed
+        if (
+            landed
+            and self.land_detector.has_flown
+            and cfg.disarm_land_s > 0.0
+            and self._landed_since_ns is not None
+            and t_ns - self._landed_since_ns >= cfg.disarm_land_s * 1e9
+        ):
+            out += self._disarm("Disarmed by land detector")
+        elif (
+            landed
+            and not self.land_detector.has_flown
+            and cfg.disarm_preflight_s > 0.0
+            and self._armed_ns is not None
+            and t_ns - self._armed_ns >= cfg.disarm_preflight_s * 1e9
+        ):
+            out += self._disarm("Disarmed: no takeoff")
+        return out
+
+    def _streams_due(self, t_ns: int) -> list[Outgoing]:
+        out: list[Outgoing] = []
+        for link, streams in self._streams.items():
+            for mid, st in streams.items():
+                if t_ns < st.next_ns:
+                    continue
+                st.next_ns += st.interval_ns
+                if st.next_ns <= t_ns:  # fell behind: do not burst
+                    st.next_ns = t_ns + st.interval_ns
+                m = self._build(mid, t_ns)
+                if m is not None:
+                    out.append(Outgoing(m, link))
+        return out
+
+    # ------------------------------------------------------------------ message builders
+
+    def _boot_ms(self, t_ns: int) -> int:
+        return max(0, (t_ns - self.boot_ns) // 1_000_000) & 0xFFFFFFFF
+
+    def _heartbeat(self) -> Outgoing:
+        if self.failsafe is not None:
+            status = MAV.MAV_STATE_CRITICAL
+        elif self.armed:
+            status = MAV.MAV_STATE_ACTIVE
+        else:
+            status = MAV.MAV_STATE_STANDBY
+        msg = MAV.MAVLink_heartbeat_message(
+            MAV.MAV_TYPE_QUADROTOR,
+            MAV.MAV_AUTOPILOT_PX4,
+            self.base_mode(),
+            self.custom_mode(),
+            status,
+            3,
+        )
+        return Outgoing(msg, None)
+
+    def _text(self, text: str, severity: int) -> Outgoing:
+        return Outgoing(MAV.MAVLink_statustext_message(severity, text.encode()[:50], 0, 0), None)
+
+    def _autopilot_version(self) -> mavlink.MAVLink_autopilot_version_message:
+        caps = (
+            MAV.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | MAV.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | MAV.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | MAV.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+        )
+        major, minor, patch = self.cfg.flight_sw_version
+        sw = (
+            (major << 24) | (minor << 16) | (patch << 8) | 255
+        )  # 255: FIRMWARE_VERSION_TYPE_OFFICIAL
+        return MAV.MAVLink_autopilot_version_message(
+            caps, sw, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.cfg.uid, [0] * 18
+        )
+
+    def _home_position(self) -> mavlink.MAVLink_home_position_message:
+        h = np.zeros(3) if self.home_w is None else self.home_w
+        n = frames.flu_to_ned(h)
+        q = frames.xyzw_to_wxyz(frames.quat_wb_to_ned_frd(quat_from_euler(0.0, 0.0, self.home_yaw)))
+        return MAV.MAVLink_home_position_message(
+            0, 0, 0, float(n[0]), float(n[1]), float(n[2]), q, 0.0, 0.0, 0.0, self.t_ns // 1000
+        )
+
+    def _build(self, mid: int, t_ns: int) -> mavlink.MAVLink_message | None:
+        s = self._sensors
+        if mid == MSG_HEARTBEAT:
+            return self._heartbeat().msg
+        if mid == MSG_EXTENDED_SYS_STATE:
+            return MAV.MAVLink_extended_sys_state_message(
+                MAV.MAV_VTOL_STATE_UNDEFINED, int(self.landed_state)
+            )
+        if mid == MSG_SYS_STATUS:
+            sensors = (
+                MAV.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | MAV.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | MAV.MAV_SYS_STATUS_AHRS
+            )
+            if self.local_position_valid(t_ns):
+                sensors |= MAV.MAV_SYS_STATUS_SENSOR_VISION_POSITION
+            return MAV.MAVLink_sys_status_message(
+                sensors,
+                sensors,
+                sensors,
+                100,
+                int(self.cfg.battery_voltage_v * 1000),
+                -1,
+                100,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        if mid == MSG_HOME_POSITION:
+            return None if self.home_w is None else self._home_position()
+        if s is None:
+            return None
+        q_ned = frames.quat_wb_to_ned_frd(s.q_wb)
+        rates = frames.flu_to_frd(s.omega_b)
+        if mid == MSG_ATTITUDE_QUATERNION:
+            return MAV.MAVLink_attitude_quaternion_message(
+                self._boot_ms(t_ns),
+                *frames.xyzw_to_wxyz(q_ned),
+                float(rates[0]),
+                float(rates[1]),
+                float(rates[2]),
+                [0.0, 0.0, 0.0, 0.0],
+            )
+        if mid == MSG_ATTITUDE:
+            roll, pitch, yaw = quat_to_euler(q_ned)
+            return MAV.MAVLink_attitude_message(
+                self._boot_ms(t_ns),
+                roll,
+                pitch,
+                yaw,
+                float(rates[0]),
+                float(rates[1]),
+                float(rates[2]),
+            )
+        if mid == MSG_HIGHRES_IMU:
+            acc = frames.flu_to_frd(s.specific_force_b)
+            fields = 0x3F | (1 << 12)  # accel, gyro, temperature
+            alt = 0.0
+            if s.baro_alt_m is not None and math.isfinite(s.baro_alt_m):
+                alt = float(s.baro_alt_m)
+                fields |= (1 << 9) | (1 << 11)  # abs pressure, pressure altitude
+            pressure_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588  # standard atmosphere
+            return MAV.MAVLink_highres_imu_message(
+                t_ns // 1000,
+                float(acc[0]),
+                float(acc[1]),
+                float(acc[2]),
+                float(rates[0]),
+                float(rates[1]),
+                float(rates[2]),
+                0.0,
+                0.0,
+                0.0,
+                pressure_hpa,
+                0.0,
+                alt,
+                25.0,
+                fields,
+                0,
+            )
+        if mid == MSG_LOCAL_POSITION_NED:
+            if not self.local_position_valid(t_ns):
+                return None
+            p = frames.flu_to_ned(self.estimator.pos_w)
+            v = frames.flu_to_ned(self.estimator.vel_w)
+            return MAV.MAVLink_local_position_ned_message(
+                self._boot_ms(t_ns), *(float(x) for x in p), *(float(x) for x in v)
+            )
+        return None
+
+    def stream_interval_ns(self, link: str, msg_id: int) -> int | None:
+        """Current interval of a stream on a link [ns] (None = not streamed)."""
+        st = self._streams.get(link, {}).get(msg_id)
+        return None if st is None else st.interval_ns
+
+
+# --------------------------------------------------------------------------------------------
+# UDP shell
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class UdpLinkConfig:
+    """Socket side of a link: where to bind and whom to talk to until someone talks to us."""
+
+    name: str
+    bind: tuple[str, int]
+    """Local address; port 0 picks a free one."""
+    remote: tuple[str, int] | None = None
+    """Initial peer (PX4 SITL API link: 127.0.0.1:14540); replaced by the last sender."""
+
+
+def px4_sitl_links(
+    api_remote_port: int = 14540,
+    api_bind_port: int = 14580,
+    nuc_bind_port: int = 14280,
+    nuc_remote_port: int | None = 14030,
+    host: str = "127.0.0.1",
+) -> tuple[UdpLinkConfig, UdpLinkConfig]:
+    """PX4 SITL's port layout: the offboard-API link (local 14580 -> remote 14540) and the
+    onboard (NUC bridge) link (local 14280 -> remote 14030)."""
+    return (
+        UdpLinkConfig("api", (host, api_bind_port), (host, api_remote_port)),
+        UdpLinkConfig(
+            "nuc",
+            (host, nuc_bind_port),
+            None if nuc_remote_port is None else (host, nuc_remote_port),
+        ),
+    )
+
+
+class _UdpLink:
+    def __init__(self, cfg: UdpLinkConfig, system_id: int, component_id: int) -> None:
+        self.name = cfg.name
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self.sock.bind(cfg.bind)
+        self.sock.setblocking(False)
+        self.remote = cfg.remote
+        self.mav = MAV.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+        self.rx_packets = 0
+        self.tx_packets = 0
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        if self.remote is None:
+            return
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        try:
+            self.sock.sendto(buf, self.remote)
+            self.tx_packets += 1
+        except OSError:
+            pass  # nobody listening (ICMP unreachable) or transient: like UDP, just drop
+
+
+class MavlinkUdpShell:
+    """Sockets around a :class:`FcuCore`: receive -> core.handle -> send, and send what
+    ``core.update`` returns. Non-blocking; call :meth:`poll` often (or :meth:`wait` first)."""
+
+    def __init__(self, core: FcuCore, links: Iterable[UdpLinkConfig]) -> None:
+        self.core = core
+        self.links: dict[str, _UdpLink] = {}
+        self.errors = 0
+        """Messages whose handling raised (logged and dropped)."""
+        self.last_error: BaseException | None = None
+        try:
+            for cfg in links:
+                if cfg.name not in core.link_names:
+                    raise ValueError(f"link {cfg.name!r} is not configured in the core")
+                self.links[cfg.name] = _UdpLink(cfg, core.cfg.system_id, core.cfg.component_id)
+        except BaseException:
+            self.close()
+            raise
+
+    def port(self, link: str) -> int:
+        """Local UDP port of ``link``."""
+        return self.links[link].sock.getsockname()[1]
+
+    def remote(self, link: str) -> tuple[str, int] | None:
+        """Current peer of ``link``."""
+        return self.links[link].remote
+
+    def wait(self, timeout_s: float) -> bool:
+        """Block up to ``timeout_s`` for incoming data; True if some is ready."""
+        if not self.links:
+            return False
+        socks = [lk.sock for lk in self.links.values()]
+        ready, _, _ = select.select(socks, [], [], max(timeout_s, 0.0))
+        return bool(ready)
+
+    def poll(self, t_ns: int) -> int:
+        """Read everything pending, hand it to the core at ``t_ns``, send the replies.
+
+        Returns the number of messages received.
+        """
+        n = 0
+        for link in self.links.values():
+            while True:
+                try:
+                    data, addr = link.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    break
+                link.remote = (addr[0], addr[1])
+                link.rx_packets += 1
+                try:
+                    msgs = link.mav.parse_buffer(data) or []
+                except MAV.MAVError:
+                    continue
+                for msg in msgs:
+                    n += 1
+                    try:
+                        replies = self.core.handle(msg, link.name, t_ns)
+                    except Exception as exc:  # noqa: BLE001 - a bad message must not kill the endpoint
+                        self.errors += 1
+                        self.last_error = exc
+                        _log.exception("error handling %s on %s", msg.get_type(), link.name)
+                        continue
+                    self.send(replies)
+        return n
+
+    def send(self, outgoing: Iterable[Outgoing]) -> None:
+        """Send core output: to one link or to all."""
+        for o in outgoing:
+            if o.link is None:
+                for link in self.links.values():
+                    link.send(o.msg)
+            else:
+                link = self.links.get(o.link)
+                if link is not None:
+                    link.send(o.msg)
+
+    def close(self) -> None:
+        """Close the sockets."""
+        for link in self.links.values():
+            link.sock.close()
+        self.links = {}
