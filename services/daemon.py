@@ -14,6 +14,7 @@ import ctypes
 import dataclasses
 import logging
 import os
+import queue
 import signal
 import sys
 import threading
@@ -78,11 +79,14 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
         name=name, config=spec.config, bus=bus, clock=make_clock(spec.clock),
         topics=spec.topics, run_dir=run_dir, profile=profile))
 
-    stopping = threading.Event()
+    signals: queue.SimpleQueue[int] = queue.SimpleQueue()
 
     def on_signal(signum: int, _frame: object) -> None:
-        stopping.set()
-        service.request_stop()
+        # Only a reentrant put here: handlers can run nested (a SIGKILLed multi-threaded
+        # supervisor sends the parent-death signal once per exiting thread, as the child is
+        # handed from thread to thread), so taking a lock here (Event.set) could deadlock on
+        # a lock the interrupted code, or the interrupted handler, holds.
+        signals.put(signum)
 
     signal.signal(signal.SIGINT, on_signal)
     signal.signal(signal.SIGTERM, on_signal)
@@ -90,16 +94,20 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
     worker = threading.Thread(target=service._executor, name=f"svc-{name}", daemon=True)
     worker.start()
     deadline = None
-    while not service.wait_stopped(0.2):
-        if supervised and os.getppid() != parent and not stopping.is_set():
-            logging.getLogger(name).warning("supervisor gone: stopping")
-            stopping.set()
+    while not service.wait_stopped(0):
+        why = None
+        try:
+            why = f"{signal.Signals(signals.get(timeout=0.1)).name} received"
+        except queue.Empty:
+            if supervised and os.getppid() != parent:
+                why = "supervisor gone"
+        if why is not None and deadline is None:
+            logging.getLogger(name).info("%s: stopping", why)
             service.request_stop()
-        if stopping.is_set():
-            deadline = deadline or time.monotonic() + grace_s
-            if time.monotonic() > deadline:
-                logging.getLogger(name).error("did not stop within %.1f s: exiting", grace_s)
-                os._exit(EXIT_FAILED)
+            deadline = time.monotonic() + grace_s
+        if deadline is not None and time.monotonic() > deadline:
+            logging.getLogger(name).error("did not stop within %.1f s: exiting", grace_s)
+            os._exit(EXIT_FAILED)
     failed = service.exit_error is not None
     with contextlib.suppress(Exception):
         bus.close()
