@@ -35,6 +35,7 @@ from messages.sensors import (
     UwbRange,
     UwbRangeSet,
 )
+from messages.sim import Contact, MotorCommand, SimMode, SimStatus, SimTruth
 from messages.state import FrameTransform, PoseStamped, StateEstimate
 from messages.system import ClockTick, Heartbeat, LogLine
 from messages.topics import Topic
@@ -46,6 +47,7 @@ __all__ = [
     "CameraImage",
     "ClockTick",
     "Codec",
+    "Contact",
     "DecodeError",
     "EncodeError",
     "EstimateHealth",
@@ -61,11 +63,15 @@ __all__ = [
     "LogLevel",
     "LogLine",
     "MessageError",
+    "MotorCommand",
     "NavGraph",
     "PoseStamped",
     "Quat",
     "Reference",
     "ServiceState",
+    "SimMode",
+    "SimStatus",
+    "SimTruth",
     "StateEstimate",
     "Topic",
     "UwbRange",

@@ -14,6 +14,7 @@ from typing import Any, Generic, TypeVar
 from messages.control import AttitudeRateThrust, VehicleStatus
 from messages.navigation import NavGraph, Reference, Waypoint
 from messages.sensors import CameraCalibration, CameraImage, ImuSample, LidarScan, UwbRangeSet
+from messages.sim import MotorCommand, SimStatus, SimTruth
 from messages.state import FrameTransform, PoseStamped, StateEstimate
 from messages.system import ClockTick, Heartbeat, LogLine
 
@@ -60,6 +61,11 @@ STATE_POSE = Topic("state/pose", PoseStamped)
 TRANSFORMS = Topic("tf", FrameTransform)
 GROUND_TRUTH_POSE = Topic("sim/ground_truth/pose", PoseStamped)
 """Evaluation only: no stack service may subscribe to it."""
+SIM_TRUTH = Topic("sim/ground_truth/state", SimTruth)
+"""The simulator's true state at every physics tick (sim-internal and evaluation only)."""
+SIM_MOTORS = Topic("sim/fcu/motors", MotorCommand)
+"""SITL flight controller -> physics (sim-internal)."""
+SIM_STATUS = Topic("sim/status", SimStatus)
 
 WAYPOINT = Topic("nav/waypoint", Waypoint)
 NAV_GRAPH = Topic("nav/graph", NavGraph)

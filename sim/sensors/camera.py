@@ -1,0 +1,573 @@
+"""Pinhole RGB camera rendered with PyBullet's TinyRenderer, lit by the drone's own LED.
+
+Pure module: no bus, no clock. A :class:`Camera` is bound to a PyBullet client (``p.DIRECT``
+works: ``ER_TINY_RENDERER`` is a CPU rasteriser).
+
+Frames (see :mod:`messages.common`):
+
+* world ``_w``: x along the tunnel, y left, z up [m];
+* body ``_b``: FLU (x forward, y left, z up); :meth:`Camera.render` takes the **body** pose;
+* camera mount frame: FLU-like (x along the optical axis, y left, z up), placed in the body frame
+  by ``CameraConfig.mount_position_b_m`` / ``mount_quat_b_xyzw`` (defaults: at the body origin,
+  looking forward);
+* optical frame: x right, y down, z forward (OpenCV / ROS ``*_optical_frame``).
+
+Intrinsics follow the OpenCV convention: pixel ``(u, v)`` = column, row with the **centre** of
+the top-left pixel at ``(0, 0)``; ``u = fx X / Z + cx``, ``v = fy Y / Z + cy`` for an optical-frame
+point ``(X, Y, Z)``. The OpenGL projection matrix given to PyBullet is built from these numbers
+(:func:`projection_matrix`), so rendered images and :meth:`Camera.project` agree (tested).
+
+Rendering pipeline for one frame (:meth:`Camera.render_frame`):
+
+1. Render ``supersample`` x the output size with ambient-only lighting (``lightAmbientCoeff=1``,
+   no diffuse/specular, no shadows): the image is the surface **albedo** (texture x colour).
+   TinyRenderer has no anti-aliasing, hence the supersampling (field notes).
+2. Linearise the depth buffer to the optical-frame depth ``Z`` [m]; back-project every pixel to
+   an optical-frame point ``P = Z (x_n, y_n, 1)``.
+3. Lighting as a post-process (PyBullet has only one directional light): the LED spotlight at
+   the camera (``led_offset_m`` in the optical frame, pointing along +Z) with irradiance
+   ``led_intensity * cone(theta) * cos(incidence) / r^2`` (``cone`` = 1 inside
+   ``led_cone_half_angle_deg``, smoothstep to 0 over ``led_falloff_deg``) plus optional fixed
+   isotropic lamps at world points (``lamp_intensity * cos(incidence) / d^2``; no shadows) plus
+   a small ``ambient``. Surface normals come from the depth-map gradients. Radiance =
+   linear albedo x irradiance; pixels without a surface (depth at the far plane) are black.
+4. Area-downscale (``cv2.INTER_AREA``) the linear radiance to the output size.
+5. Auto-exposure: the frame is exposed with the current gain; then the gain moves toward
+   ``ae_target / mean`` in log space with time constant ``ae_time_constant_s`` (state carried
+   between frames; the first frame starts converged unless ``ae_initial_gain`` is set).
+6. Sensor noise (seeded): Gaussian with variance ``read_noise^2 + shot_noise^2 * v`` on the
+   linear value ``v``, then gamma encoding (``gamma``) and 8-bit quantisation.
+
+:func:`encode_jpeg` turns an ``(H, W, 3)`` RGB array into JPEG bytes for
+:class:`messages.sensors.CameraImage`; :meth:`Camera.calibration` gives a
+:class:`messages.sensors.CameraCalibration`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+import pybullet as p
+from numpy.typing import ArrayLike, NDArray
+
+from messages.common import ImageFormat
+from messages.sensors import CameraCalibration, CameraImage
+from sim.sensors.lidar import quat_to_matrix
+
+__all__ = [
+    "R_MOUNT_OPTICAL",
+    "TINY_RENDERER_PIXEL_OFFSET",
+    "Camera",
+    "CameraConfig",
+    "CameraFrame",
+    "Intrinsics",
+    "encode_jpeg",
+    "linearise_depth",
+    "projection_matrix",
+    "view_matrix",
+]
+
+R_MOUNT_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+"""Rotation optical -> mount (FLU): columns are the optical x (right), y (down), z (forward)
+axes expressed in FLU."""
+
+_GL_FROM_OPTICAL = np.diag([1.0, -1.0, -1.0])
+"""OpenGL eye frame (x right, y up, looking along -z) from the optical frame."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics [px], OpenCV convention (top-left pixel centre at (0, 0))."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+
+    @property
+    def K(self) -> NDArray[np.float64]:
+        """Camera matrix ``(3, 3)``."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def scaled(self, k: int) -> Intrinsics:
+        """The same camera sampled ``k`` x finer (pixel edges scale, centres shift by 0.5)."""
+        return Intrinsics(
+            self.width * k,
+            self.height * k,
+            self.fx * k,
+            self.fy * k,
+            (self.cx + 0.5) * k - 0.5,
+            (self.cy + 0.5) * k - 0.5,
+        )
+
+    def hfov_deg(self) -> float:
+        return float(np.rad2deg(2.0 * np.arctan(self.width / (2.0 * self.fx))))
+
+    def vfov_deg(self) -> float:
+        return float(np.rad2deg(2.0 * np.arctan(self.height / (2.0 * self.fy))))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera, LED and image-pipeline parameters (defaults: RealSense D435i RGB at 1280x720,
+    ~69 deg horizontal FoV, 10 fps, the paper's setting).
+
+    * ``width`` / ``height`` output size [px]; ``hfov_deg`` horizontal FoV [deg]; square pixels,
+      so the vertical FoV follows from the pinhole (:attr:`vfov_deg`, ~42 deg here);
+      ``rate_hz`` frame rate [Hz]; ``supersample`` render factor (1 disables);
+    * ``near_m`` / ``far_m`` clip planes [m];
+    * ``mount_position_b_m`` / ``mount_quat_b_xyzw``: camera mount (FLU, x = optical axis) in the
+      body frame [m] / (x, y, z, w);
+    * LED: ``led_intensity`` irradiance on-axis at 1 m [albedo units]; ``led_cone_half_angle_deg``
+      full-power half angle, ``led_falloff_deg`` smoothstep width beyond it [deg];
+      ``led_offset_m`` LED position in the optical frame [m];
+    * ``lamps_w_m``: fixed isotropic lamps at world points [m], each ``lamp_intensity`` at 1 m;
+      ``ambient`` uniform irradiance; ``lambertian``: apply the cos(incidence) term;
+    * auto-exposure: ``ae_target`` mean linear brightness [0, 1], ``ae_time_constant_s`` [s],
+      ``ae_gain_min`` / ``ae_gain_max``, ``ae_initial_gain`` (None: first frame converged);
+    * noise: ``read_noise`` std and ``shot_noise`` std at v = 1 (linear [0, 1] units);
+      ``gamma`` output encoding exponent (albedo textures are linearised with it too).
+    """
+
+    width: int = 1280
+    height: int = 720
+    hfov_deg: float = 69.0
+    rate_hz: float = 10.0
+    supersample: int = 2
+    near_m: float = 0.1
+    far_m: float = 150.0
+    mount_position_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mount_quat_b_xyzw: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 1.0)
+    led_intensity: float = 25.0
+    led_cone_half_angle_deg: float = 35.0
+    led_falloff_deg: float = 20.0
+    led_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    lamps_w_m: tuple[tuple[float, float, float], ...] = ()
+    lamp_intensity: float = 25.0
+    ambient: float = 0.0
+    lambertian: bool = True
+    ae_target: float = 0.18
+    ae_time_constant_s: float = 0.5
+    ae_gain_min: float = 0.01
+    ae_gain_max: float = 1000.0
+    ae_initial_gain: float | None = None
+    read_noise: float = 0.003
+    shot_noise: float = 0.015
+    gamma: float = 2.2
+
+    def __post_init__(self) -> None:
+        if self.width < 2 or self.height < 2:
+            raise ValueError(f"image size must be >= 2x2, got {self.width}x{self.height}")
+        if not 1.0 <= self.hfov_deg < 179.0:
+            raise ValueError(f"hfov_deg must be in [1, 179), got {self.hfov_deg}")
+        if self.supersample < 1:
+            raise ValueError("supersample must be >= 1")
+        if not 0.0 < self.near_m < self.far_m:
+            raise ValueError("need 0 < near_m < far_m")
+        if self.rate_hz <= 0 or self.ae_time_constant_s < 0:
+            raise ValueError("need rate_hz > 0 and ae_time_constant_s >= 0")
+        if not 0.0 < self.ae_target < 1.0 or not 0 < self.ae_gain_min <= self.ae_gain_max:
+            raise ValueError("need 0 < ae_target < 1 and 0 < ae_gain_min <= ae_gain_max")
+        if self.read_noise < 0 or self.shot_noise < 0 or self.gamma <= 0:
+            raise ValueError("need read_noise, shot_noise >= 0 and gamma > 0")
+
+    @classmethod
+    def realsense_d435i(cls, **overrides) -> CameraConfig:
+        """RealSense D435i RGB: 1280x720, 69 x 42 deg, 10 fps (the paper's recording)."""
+        return cls(**overrides)
+
+    @classmethod
+    def gopro_wide(cls, **overrides) -> CameraConfig:
+        """GoPro-Hero-10-like wide camera as a *pinhole* (the real Wide mode is fisheye-like):
+        1920x1080, ~118 deg horizontal FoV, 30 fps; a wider LED cone to match."""
+        kw: dict = dict(
+            width=1920,
+            height=1080,
+            hfov_deg=118.0,
+            rate_hz=30.0,
+            led_cone_half_angle_deg=50.0,
+            led_falloff_deg=25.0,
+        )
+        kw.update(overrides)
+        return cls(**kw)
+
+    def with_resolution(self, width: int, height: int) -> CameraConfig:
+        """Same camera (same horizontal FoV) with another output size."""
+        return replace(self, width=width, height=height)
+
+    def noiseless(self) -> CameraConfig:
+        return replace(self, read_noise=0.0, shot_noise=0.0)
+
+    @property
+    def frame_period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """Output-image intrinsics: ``fx = fy = (W / 2) / tan(hfov / 2)``, principal point at the
+        image centre ``((W - 1) / 2, (H - 1) / 2)``."""
+        f = 0.5 * self.width / np.tan(np.deg2rad(self.hfov_deg) / 2.0)
+        return Intrinsics(
+            self.width, self.height, f, f, (self.width - 1) / 2.0, (self.height - 1) / 2.0
+        )
+
+    @property
+    def vfov_deg(self) -> float:
+        """Vertical FoV [deg] implied by the pinhole and square pixels."""
+        return self.intrinsics.vfov_deg()
+
+
+TINY_RENDERER_PIXEL_OFFSET = (0.0, 1.0)
+"""Principal-point offset ``(a, b)`` [px] that makes TinyRenderer images follow the OpenCV
+pixel convention (see :func:`projection_matrix`). An ideal rasteriser sampling pixel centres
+needs ``(0.5, 0.5)`` (centre -> edge coordinates); TinyRenderer samples pixel corners of its
+bottom-up raster, so it shows half a pixel right/up of that. Measured with a sphere at a known
+point: with ``(0.5, 0.5)`` its image sat at ``(+0.5, -0.5)`` px from the projection, with this
+offset within 0.05 px (2x supersampled)."""
+
+
+def projection_matrix(
+    intr: Intrinsics,
+    near_m: float,
+    far_m: float,
+    pixel_offset: tuple[float, float] = TINY_RENDERER_PIXEL_OFFSET,
+) -> NDArray[np.float64]:
+    """OpenGL projection matrix ``(4, 4)`` (row-major) reproducing ``intr``; pass
+    ``m.T.ravel()`` (column-major) to PyBullet. Image row 0 is the top (NDC y = +1).
+
+    ``pixel_offset`` ``(a, b)``: the principal point handed to the rasteriser is
+    ``(cx + a, cy + b)`` in pixel-edge coordinates; ``(0.5, 0.5)`` for a rasteriser that samples
+    pixel centres, :data:`TINY_RENDERER_PIXEL_OFFSET` for PyBullet's TinyRenderer."""
+    w, h = intr.width, intr.height
+    cxe, cye = intr.cx + pixel_offset[0], intr.cy + pixel_offset[1]
+    n, f = near_m, far_m
+    return np.array(
+        [
+            [2.0 * intr.fx / w, 0.0, 1.0 - 2.0 * cxe / w, 0.0],
+            [0.0, 2.0 * intr.fy / h, 2.0 * cye / h - 1.0, 0.0],
+            [0.0, 0.0, -(f + n) / (f - n), -2.0 * f * n / (f - n)],
+            [0.0, 0.0, -1.0, 0.0],
+        ]
+    )
+
+
+def view_matrix(t_w_opt: ArrayLike, r_w_opt: ArrayLike) -> NDArray[np.float64]:
+    """OpenGL view matrix ``(4, 4)`` (row-major, world -> GL eye) of an optical frame at
+    ``t_w_opt`` [m] with rotation ``r_w_opt`` (optical -> world)."""
+    r = _GL_FROM_OPTICAL @ np.asarray(r_w_opt, dtype=np.float64).T
+    m = np.eye(4)
+    m[:3, :3] = r
+    m[:3, 3] = -r @ np.asarray(t_w_opt, dtype=np.float64)
+    return m
+
+
+def linearise_depth(depth_buffer: ArrayLike, near_m: float, far_m: float) -> NDArray[np.float32]:
+    """Optical-frame depth ``Z`` [m] from an OpenGL depth buffer in [0, 1]."""
+    d = np.asarray(depth_buffer, dtype=np.float32)
+    return (far_m * near_m / (far_m - (far_m - near_m) * d)).astype(np.float32)
+
+
+def encode_jpeg(rgb: ArrayLike, quality: int = 90) -> bytes:
+    """JPEG bytes of an ``(H, W, 3)`` uint8 **RGB** image (``cv2.imencode`` wants BGR)."""
+    a = np.asarray(rgb)
+    if a.dtype != np.uint8 or a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"need an (H, W, 3) uint8 image, got {a.shape} {a.dtype}")
+    ok, buf = cv2.imencode(
+        ".jpg", np.ascontiguousarray(a[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)]
+    )
+    if not ok:
+        raise RuntimeError("cv2.imencode failed")
+    return buf.tobytes()
+
+
+_ENC_LEVELS = 16384
+"""Linear levels of the gamma-encoding look-up table (14 bit, finer than 8-bit output)."""
+
+
+def _smoothstep(x: NDArray) -> NDArray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@dataclass(frozen=True)
+class CameraFrame:
+    """One rendered frame and its by-products (all at the output resolution).
+
+    ``rgb (H, W, 3)`` uint8; ``depth_m (H, W)`` float32 optical-frame depth Z [m] (area-averaged;
+    ``inf`` where no surface); ``radiance (H, W, 3)`` float32 linear radiance before exposure;
+    ``gain``: the exposure gain used for this frame; ``mean_linear``: mean exposed linear value
+    before noise; ``t_w_opt`` / ``r_w_opt``: optical-frame pose (position [m], rotation
+    optical -> world).
+    """
+
+    rgb: NDArray[np.uint8]
+    depth_m: NDArray[np.float32]
+    radiance: NDArray[np.float32]
+    gain: float
+    mean_linear: float
+    t_w_opt: NDArray[np.float64]
+    r_w_opt: NDArray[np.float64]
+
+
+class Camera:
+    """LED-lit pinhole camera bound to a PyBullet client.
+
+    ``client``: PyBullet client id; ``config``: :class:`CameraConfig`; ``seed`` or ``rng``: noise
+    generator (``rng`` wins). Auto-exposure state (:attr:`gain`) is carried between
+    :meth:`render` calls; :meth:`reset_exposure` forgets it.
+    """
+
+    def __init__(
+        self,
+        client: int,
+        config: CameraConfig | None = None,
+        *,
+        seed: int | None = 0,
+        rng: np.random.Generator | None = None,
+    ) -> None:
+        self.client = client
+        self.config = config if config is not None else CameraConfig()
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
+        cfg = self.config
+        self.gain: float | None = cfg.ae_initial_gain
+        self._intr = cfg.intrinsics
+        self._intr_ss = self._intr.scaled(cfg.supersample)
+        self._proj_flat = projection_matrix(self._intr_ss, cfg.near_m, cfg.far_m).T.ravel()
+        self._r_b_mount = quat_to_matrix(cfg.mount_quat_b_xyzw)
+        self._t_b_mount = np.asarray(cfg.mount_position_b_m, dtype=np.float64)
+        self._precompute_rays()
+        self._lin_lut = ((np.arange(256) / 255.0) ** cfg.gamma).astype(np.float32)
+        enc = (np.arange(_ENC_LEVELS) / (_ENC_LEVELS - 1.0)) ** (1.0 / cfg.gamma)
+        self._enc_lut = np.floor(enc * 255.0 + 0.5).astype(np.uint8)
+
+    # -- geometry
+
+    @property
+    def intrinsics(self) -> Intrinsics:
+        """Output-image intrinsics."""
+        return self._intr
+
+    def calibration(self, t_ns: int = 0, frame_id: str = "camera_optical") -> CameraCalibration:
+        """The intrinsics as a :class:`messages.sensors.CameraCalibration` (no distortion)."""
+        k = self._intr
+        return CameraCalibration(
+            t_ns=t_ns,
+            frame_id=frame_id,
+            width_px=k.width,
+            height_px=k.height,
+            fx_px=k.fx,
+            fy_px=k.fy,
+            cx_px=k.cx,
+            cy_px=k.cy,
+            distortion_model="plumb_bob",
+            distortion=(0.0, 0.0, 0.0, 0.0, 0.0),
+        )
+
+    def optical_pose(
+        self, position_w_m: ArrayLike, quat_wb_xyzw: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Optical-frame position [m, world] and rotation (optical -> world) for a body pose."""
+        r_wb = quat_to_matrix(quat_wb_xyzw)
+        t = np.asarray(position_w_m, dtype=np.float64).reshape(3) + r_wb @ self._t_b_mount
+        return t, r_wb @ self._r_b_mount @ R_MOUNT_OPTICAL
+
+    def project(
+        self, points_w_m: ArrayLike, position_w_m: ArrayLike, quat_wb_xyzw: ArrayLike
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Pixel coordinates ``(N, 2)`` (u, v) and depths ``Z (N,)`` [m] of world points seen
+        from the body pose (no visibility test; ``Z <= 0`` is behind the camera)."""
+        t, r = self.optical_pose(position_w_m, quat_wb_xyzw)
+        pc = (np.asarray(points_w_m, dtype=np.float64).reshape(-1, 3) - t) @ r
+        k = self._intr
+        z = pc[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.column_stack([k.fx * pc[:, 0] / z + k.cx, k.fy * pc[:, 1] / z + k.cy])
+        return uv, z
+
+    def _precompute_rays(self) -> None:
+        """Normalised image coordinates and the LED cone factor at the render resolution."""
+        cfg, k = self.config, self._intr_ss
+        u = np.arange(k.width, dtype=np.float32)
+        v = np.arange(k.height, dtype=np.float32)
+        xn = (u - np.float32(k.cx)) / np.float32(k.fx)
+        yn = (v - np.float32(k.cy)) / np.float32(k.fy)
+        self._xn = np.broadcast_to(xn[None, :], (k.height, k.width))
+        self._yn = np.broadcast_to(yn[:, None], (k.height, k.width))
+        off = np.asarray(cfg.led_offset_m, dtype=np.float64)
+        self._led_at_centre = bool(np.all(off == 0.0))
+        if self._led_at_centre:
+            # Off-axis angle of each ray: cos(theta) = 1 / |(xn, yn, 1)|.
+            cos_th = 1.0 / np.sqrt(1.0 + self._xn**2 + self._yn**2)
+            self._cone = self._cone_factor(cos_th).astype(np.float32)
+            self._ray_norm = (1.0 / cos_th).astype(np.float32)
+
+    def _cone_factor(self, cos_th: NDArray) -> NDArray:
+        cfg = self.config
+        th = np.rad2deg(np.arccos(np.clip(cos_th, -1.0, 1.0)))
+        width = max(cfg.led_falloff_deg, 1e-6)
+        return 1.0 - _smoothstep((th - cfg.led_cone_half_angle_deg) / width)
+
+    # -- rendering
+
+    def render_albedo(
+        self, position_w_m: ArrayLike, quat_wb_xyzw: ArrayLike
+    ) -> tuple[NDArray[np.uint8], NDArray[np.float32]]:
+        """Raw ambient-only render at the **supersampled** resolution: albedo ``(kH, kW, 3)``
+        uint8 and optical depth ``Z (kH, kW)`` float32 [m] (``inf`` where nothing was hit)."""
+        cfg, k = self.config, self._intr_ss
+        t, r = self.optical_pose(position_w_m, quat_wb_xyzw)
+        view = view_matrix(t, r).T.ravel()
+        _, _, rgba, depth, _ = p.getCameraImage(
+            k.width,
+            k.height,
+            viewMatrix=view.tolist(),
+            projectionMatrix=self._proj_flat.tolist(),
+            lightAmbientCoeff=1.0,
+            lightDiffuseCoeff=0.0,
+            lightSpecularCoeff=0.0,
+            shadow=0,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self.client,
+        )
+        rgba = np.asarray(rgba, dtype=np.uint8).reshape(k.height, k.width, 4)
+        d = np.asarray(depth, dtype=np.float32).reshape(k.height, k.width)
+        z = linearise_depth(d, cfg.near_m, cfg.far_m)
+        z[d >= np.float32(1.0) - np.float32(1e-7)] = np.inf
+        z[z >= cfg.far_m * 0.999] = np.inf
+        return rgba[..., :3], z
+
+    def _irradiance(self, z: NDArray[np.float32], r_w_opt, t_w_opt) -> NDArray[np.float32]:
+        """Irradiance ``(kH, kW)`` on the surface seen by each pixel [albedo units].
+
+        Normals from the depth map alone: for ``P = Z (xn, yn, 1)``,
+        ``dP/du x dP/dv`` is parallel to ``n = (-A, -B, A xn + B yn + Z)`` with
+        ``A = fx dZ/du``, ``B = fy dZ/dv`` (pixel derivatives), and ``n . (xn, yn, 1) = Z``.
+        """
+        cfg, k = self.config, self._intr_ss
+        hit = np.isfinite(z)
+        zf = np.where(hit, z, np.float32(0.0))
+        xn, yn = self._xn, self._yn
+        e = np.full(z.shape, np.float32(cfg.ambient), dtype=np.float32)
+        if cfg.lambertian:
+            dzv, dzu = np.gradient(zf)
+            a = dzu * np.float32(k.fx)
+            b = dzv * np.float32(k.fy)
+            nz = a * xn + b * yn + zf
+            inv_n = 1.0 / np.maximum(np.sqrt(a * a + b * b + nz * nz), np.float32(1e-12))
+        if cfg.led_intensity > 0:
+            if self._led_at_centre:
+                r = zf * self._ray_norm
+                contrib = (
+                    np.float32(cfg.led_intensity) * self._cone / np.maximum(r * r, np.float32(1e-4))
+                )
+                if cfg.lambertian:
+                    # cos(incidence) = |n . d| / (|n| |d|) = Z / (|n| |d|).
+                    contrib *= np.minimum(zf * inv_n / self._ray_norm, np.float32(1.0))
+                e += contrib
+            else:
+                e += self._point_light(
+                    np.asarray(cfg.led_offset_m, dtype=np.float32),
+                    cfg.led_intensity,
+                    zf,
+                    (-a, -b, nz, inv_n) if cfg.lambertian else None,
+                    cone=True,
+                )
+        for lamp in cfg.lamps_w_m:
+            lc = ((np.asarray(lamp, dtype=np.float64) - t_w_opt) @ r_w_opt).astype(np.float32)
+            e += self._point_light(
+                lc,
+                cfg.lamp_intensity,
+                zf,
+                (-a, -b, nz, inv_n) if cfg.lambertian else None,
+                cone=False,
+            )
+        e[~hit] = 0.0
+        return e
+
+    def _point_light(
+        self, pos: NDArray[np.float32], intensity: float, zf, normal, *, cone: bool
+    ) -> NDArray[np.float32]:
+        """Irradiance from a point source at optical-frame ``pos`` [m] (LED cone optional)."""
+        dx = pos[0] - self._xn * zf
+        dy = pos[1] - self._yn * zf
+        dz = pos[2] - zf
+        r2 = np.maximum(dx * dx + dy * dy + dz * dz, np.float32(1e-4))
+        inv_r = 1.0 / np.sqrt(r2)
+        out = np.float32(intensity) / r2
+        if cone:
+            out = out * self._cone_factor(-dz * inv_r).astype(np.float32)
+        if normal is not None:
+            nx, ny, nz, inv_n = normal
+            out = out * np.abs(nx * dx + ny * dy + nz * dz) * inv_r * inv_n
+        return out
+
+    def render_frame(
+        self, position_w_m: ArrayLike, quat_wb_xyzw: ArrayLike, dt_s: float | None = None
+    ) -> CameraFrame:
+        """Render, light, expose and add noise for the body pose ``position_w_m`` [m, world],
+        ``quat_wb_xyzw`` (body -> world). ``dt_s`` [s] since the previous frame drives the
+        auto-exposure (default: the frame period)."""
+        cfg, k = self.config, self._intr
+        t, r = self.optical_pose(position_w_m, quat_wb_xyzw)
+        albedo8, z = self.render_albedo(position_w_m, quat_wb_xyzw)
+        albedo = self._lin_lut[albedo8]
+        e = self._irradiance(z, r, t)
+        rad = albedo * e[..., None]
+        zfin = np.where(np.isfinite(z), z, np.float32(0.0))
+        if cfg.supersample > 1:
+            size = (k.width, k.height)
+            rad = cv2.resize(rad, size, interpolation=cv2.INTER_AREA)
+            cover = cv2.resize(
+                np.isfinite(z).astype(np.float32), size, interpolation=cv2.INTER_AREA
+            )
+            zsum = cv2.resize(zfin, size, interpolation=cv2.INTER_AREA)
+            depth = np.where(cover > 0, zsum / np.maximum(cover, 1e-6), np.inf).astype(np.float32)
+        else:
+            depth = z
+        mean_rad = float(rad.mean())
+        gain = self.gain
+        if gain is None:
+            gain = cfg.ae_target / mean_rad if mean_rad > 0 else cfg.ae_gain_max
+        gain = float(np.clip(gain, cfg.ae_gain_min, cfg.ae_gain_max))
+        v = rad * np.float32(gain)
+        mean_lin = float(np.clip(v, 0.0, 1.0).mean())
+        # Auto-exposure update for the next frame (log-space first-order lag).
+        want = cfg.ae_target / mean_lin * gain if mean_lin > 0 else cfg.ae_gain_max
+        want = float(np.clip(want, cfg.ae_gain_min, cfg.ae_gain_max))
+        dt = cfg.frame_period_s if dt_s is None else float(dt_s)
+        alpha = 1.0 if cfg.ae_time_constant_s == 0 else 1.0 - np.exp(-dt / cfg.ae_time_constant_s)
+        self.gain = float(np.exp(np.log(gain) + alpha * (np.log(want) - np.log(gain))))
+        # Noise (always drawn, fixed amount: reproducible sequences), gamma, quantisation.
+        noise = self.rng.standard_normal(v.shape, dtype=np.float32)
+        if cfg.read_noise > 0 or cfg.shot_noise > 0:
+            sigma = np.sqrt(
+                np.float32(cfg.read_noise**2)
+                + np.float32(cfg.shot_noise**2) * np.clip(v, 0.0, None)
+            )
+            v = v + sigma * noise
+        idx = np.clip(v, 0.0, 1.0) * np.float32(_ENC_LEVELS - 1) + np.float32(0.5)
+        rgb = self._enc_lut[idx.astype(np.int32)]
+        return CameraFrame(rgb, depth, rad.astype(np.float32), gain, mean_lin, t, r)
+
+    def render(
+        self, position_w_m: ArrayLike, quat_wb_xyzw: ArrayLike, dt_s: float | None = None
+    ) -> NDArray[np.uint8]:
+        """``(H, W, 3)`` uint8 RGB frame for a body pose (see :meth:`render_frame`)."""
+        return self.render_frame(position_w_m, quat_wb_xyzw, dt_s).rgb
+
+    def reset_exposure(self, gain: float | None = None) -> None:
+        """Forget the auto-exposure state (``None``: next frame starts converged)."""
+        self.gain = gain
+
+    def to_message(
+        self, rgb: ArrayLike, t_ns: int, frame_id: str = "camera_optical", quality: int = 90
+    ) -> CameraImage:
+        """A :class:`messages.sensors.CameraImage` (JPEG) of a rendered frame."""
+        return CameraImage(
+            t_ns=t_ns, frame_id=frame_id, format=ImageFormat.JPEG, data=encode_jpeg(rgb, quality)
+        )
