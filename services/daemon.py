@@ -21,9 +21,11 @@ import threading
 import time
 from pathlib import Path
 
+from messages.system import LogLine
+from messages.topics import log_topic
 from services.bus import Bus, HubRole
 from services.profile import Profile
-from services.service import ServiceContext, make_clock
+from services.service import BusLogHandler, ServiceContext, make_clock
 
 ENV_SUPERVISED = "ADIT_SUPERVISED"
 """Set by the supervisor: the service must die with it."""
@@ -79,6 +81,13 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
         name=name, config=spec.config, bus=bus, clock=make_clock(spec.clock),
         topics=spec.topics, run_dir=run_dir, profile=profile))
 
+    # everything else this process logs (the runtime, libraries) goes on the bus too; the
+    # service's own logger has its own handler (installed by the executor)
+    root_handler = BusLogHandler(bus.publisher(log_topic(name).name, LogLine), name,
+                                 skip_prefix=f"adit.{name}")
+    root_handler.setLevel(logging.INFO)
+    logging.getLogger().addHandler(root_handler)
+
     signals: queue.SimpleQueue[int] = queue.SimpleQueue()
 
     def on_signal(signum: int, _frame: object) -> None:
@@ -109,7 +118,8 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
             logging.getLogger(name).error("did not stop within %.1f s: exiting", grace_s)
             os._exit(EXIT_FAILED)
     failed = service.exit_error is not None
+    logging.getLogger(name).info("stopped%s", " after failure" if failed else "")
+    logging.getLogger().removeHandler(root_handler)
     with contextlib.suppress(Exception):
         bus.close()
-    logging.getLogger(name).info("stopped%s", " after failure" if failed else "")
     return EXIT_FAILED if failed else EXIT_OK

@@ -101,25 +101,65 @@ _STOP = _Stop()
 _TICK = object()
 
 
+_PY_LEVEL = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
+             LogLevel.WARNING: logging.WARNING, LogLevel.ERROR: logging.ERROR,
+             LogLevel.FATAL: logging.CRITICAL}
+
+
+def bus_log_level(levelno: int) -> LogLevel:
+    """Python logging level -> ``foxglove.Log`` level."""
+    if levelno >= logging.CRITICAL:
+        return LogLevel.FATAL
+    if levelno >= logging.ERROR:
+        return LogLevel.ERROR
+    if levelno >= logging.WARNING:
+        return LogLevel.WARNING
+    if levelno >= logging.INFO:
+        return LogLevel.INFO
+    return LogLevel.DEBUG
+
+
+class BusLogHandler(logging.Handler):
+    """Publishes Python log records as ``LogLine`` (``foxglove.Log``) messages, so what a
+    service writes to its log file also lands on the bus and in the recording."""
+
+    def __init__(self, publisher: Publisher[LogLine], service: str,
+                 skip_prefix: str | None = None) -> None:
+        super().__init__()
+        self._pub = publisher
+        self._service = service
+        self._skip = skip_prefix
+        self._busy = threading.local()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self._skip and record.name.startswith(self._skip):
+            return  # handled by the service's own handler
+        if getattr(self._busy, "on", False):
+            return  # a log line raised while publishing one: drop, don't recurse
+        self._busy.on = True
+        try:
+            message = record.getMessage()
+            if record.exc_info:
+                message += "\n" + "".join(traceback.format_exception(*record.exc_info))
+            self._pub.publish(LogLine(
+                t_ns=int(record.created * 1e9), level=bus_log_level(record.levelno),
+                message=message, name=self._service, file=record.pathname,
+                line=record.lineno or 0))
+        except Exception:  # noqa: BLE001 - logging must never take the service down
+            pass
+        finally:
+            self._busy.on = False
+
+
 class ServiceLogger:
-    """Logs to Python logging (the process's stderr, captured by the supervisor) and to the bus."""
+    """The service's logger ``adit.<name>``: to Python logging (stderr, captured by the
+    supervisor into the service's log file) and, through :class:`BusLogHandler`, to the bus."""
 
     def __init__(self, service: Service[Any]) -> None:
-        self._service = service
         self._py = logging.getLogger(f"adit.{service.name}")
-        self._pub: Publisher[LogLine] | None = None
-
-    def _attach(self, pub: Publisher[LogLine]) -> None:
-        self._pub = pub
 
     def log(self, level: LogLevel, message: str) -> None:
-        self._py.log({LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO,
-                      LogLevel.WARNING: logging.WARNING, LogLevel.ERROR: logging.ERROR,
-                      LogLevel.FATAL: logging.CRITICAL}[level], message)
-        if self._pub is not None:
-            with contextlib.suppress(Exception):  # the bus may be closed at shutdown
-                self._pub.publish(LogLine(t_ns=time.time_ns(), level=level, message=message,
-                                          name=self._service.name))
+        self._py.log(_PY_LEVEL[level], message, stacklevel=3)
 
     def debug(self, message: str) -> None:
         self.log(LogLevel.DEBUG, message)
@@ -161,6 +201,7 @@ class Service(Generic[C]):
         self._sim_timers: list[_Timer] = []
         self._seen_jumps = 0
         self._handles: list[Any] = []
+        self._log_handler: BusLogHandler | None = None
         self._timer_seq = itertools.count()
         self._subs: list[_Subscription] = []
         self._stop = threading.Event()
@@ -361,7 +402,9 @@ class Service(Generic[C]):
 
     def _executor(self) -> None:
         try:
-            self.log._attach(self._own(self.bus.publisher(log_topic(self.name).name, LogLine)))
+            self._log_pub = self._own(self.bus.publisher(log_topic(self.name).name, LogLine))
+            self._log_handler = BusLogHandler(self._log_pub, self.name)
+            logging.getLogger(f"adit.{self.name}").addHandler(self._log_handler)
             self._hb_pub = self._own(self.bus.publisher(health_topic(self.name).name, Heartbeat))
             if isinstance(self.clock, SimClock):
                 self.clock.add_listener(lambda _t: self._queue.put(_TICK))
@@ -407,6 +450,8 @@ class Service(Generic[C]):
                 with contextlib.suppress(Exception):
                     handle.undeclare() if hasattr(handle, "undeclare") else handle.close()
             self._handles.clear()
+            if self._log_handler is not None:
+                logging.getLogger(f"adit.{self.name}").removeHandler(self._log_handler)
             self._ready.set()
             self._stopped.set()
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 import threading
 from dataclasses import dataclass
@@ -567,3 +568,23 @@ def test_run_on_calling_thread_until_request_stop(bus):
     th.join(5.0)
     assert not th.is_alive()
     assert svc.state is ServiceState.STOPPING
+
+
+class Chatty(Service):
+    def setup(self) -> None:
+        self.log.warning("lining looks wet")
+        logging.getLogger(f"adit.{self.name}.detail").error("a child logger's line")
+
+
+def test_log_lines_reach_the_bus_with_their_source(bus, start_service, typed_inbox):
+    """What a service logs lands on its log topic as foxglove.Log, naming the file and line."""
+    from messages.system import LogLine
+    from messages.topics import log_topic
+
+    logs = typed_inbox(bus, log_topic("chatty").name, LogLine)
+    start_service(Chatty, bus, name="chatty")
+    lines = logs.wait_for(2)
+    assert [(x.message, x.name) for x in lines[:2]] == [
+        ("lining looks wet", "chatty"), ("a child logger's line", "chatty")]
+    assert lines[0].file.endswith("test_service.py") and lines[0].line > 0
+    assert [int(x.level) for x in lines[:2]] == [3, 4]
