@@ -13,6 +13,12 @@ KINDS: dict[str, str] = {
     "recorder": "services.recorder.node:Recorder",
     "talker": "services.diagnostics.node:Talker",
     "listener": "services.diagnostics.node:Listener",
+    "sim.physics": "sim.nodes.physics:PhysicsNode",
+    "sim.fcu": "sim.nodes.fcu:FcuNode",
+    "sim.lidar": "sim.nodes.lidar:LidarNode",
+    "sim.camera": "sim.nodes.camera:CameraNode",
+    "sim.imu": "sim.nodes.imu:ImuNode",
+    "sim.uwb": "sim.nodes.uwb:UwbNode",
 }
 
 

@@ -156,7 +156,7 @@ def test_base_profile_is_valid(tmp_path):
         ('[profile]', '[profiles]', "[profiles]", "profiles: unknown section (known: bus, clock"),
         ('name = "t"', 'name = "t"\nversion = 2', "version", "profile.version: unknown key"),
         ('kind = "talker"', 'kind = "flyer"', "flyer",
-         "services.talker.kind: unknown service kind 'flyer' (known: listener, recorder, talker"),
+         "services.talker.kind: unknown service kind 'flyer' (known: "),
         ('kind = "talker"', 'kind = "no_such_module_xyz:Thing"', "no_such_module_xyz",
          "services.talker.kind: service kind 'no_such_module_xyz:Thing': cannot import"),
         ('kind = "talker"', 'kind = "services.bus:Bus"', "services.bus:Bus",

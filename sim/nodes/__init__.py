@@ -1,0 +1,1 @@
+"""Simulator processes as bus services: physics (owns time), SITL flight controller."""
