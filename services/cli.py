@@ -7,7 +7,10 @@ so ``adit --help`` stays fast and one broken command cannot break the others.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -101,6 +104,9 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
                "services.recorder.commands:replay"),
     "info": ("summarise an MCAP recording (topics, counts, rates, duration)", _info_args,
              "services.recorder.commands:info"),
+    "sim": ("launch the simulator (deploy/sim.toml) with a world and stepping mode",
+            lambda p: importlib.import_module("services.sim_cli").add_args(p),
+            "services.sim_cli:sim"),
     "demo": ("run the main job on the embedded defaults (what `make demo` runs)",
              lambda p: importlib.import_module("services.demo").add_args(p),
              "services.demo:demo"),
@@ -136,5 +142,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def run() -> None:
+    """Console entry point: :func:`main`, then leave without interpreter finalisation.
+
+    Zenoh's native threads can still be calling into Python while the interpreter tears down,
+    which aborts the process ("FATAL: exception not rethrown", exit -6) even though the command
+    finished cleanly. Every command has closed its files and its bus by the time ``main``
+    returns, so we flush the standard streams and exit directly.
+    """
+    rc = main()
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(rc)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    run()
