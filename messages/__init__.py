@@ -25,7 +25,14 @@ from messages.common import (
     ServiceState,
     Vec3,
 )
-from messages.control import AttitudeRateThrust, VehicleStatus
+from messages.control import (
+    AttitudeRateThrust,
+    AttitudeState,
+    CommandResult,
+    VehicleCommand,
+    VehicleCommandKind,
+    VehicleStatus,
+)
 from messages.navigation import GraphEdge, GraphNode, NavGraph, Reference, Waypoint
 from messages.sensors import (
     CameraCalibration,
@@ -43,10 +50,12 @@ from messages.topics import Topic
 __all__ = [
     "REGISTRY",
     "AttitudeRateThrust",
+    "AttitudeState",
     "CameraCalibration",
     "CameraImage",
     "ClockTick",
     "Codec",
+    "CommandResult",
     "Contact",
     "DecodeError",
     "EncodeError",
@@ -77,6 +86,8 @@ __all__ = [
     "UwbRange",
     "UwbRangeSet",
     "Vec3",
+    "VehicleCommand",
+    "VehicleCommandKind",
     "VehicleStatus",
     "Waypoint",
     "codec_for",

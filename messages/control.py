@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import enum
 from dataclasses import dataclass
 
 from messages.codec import json_message
-from messages.common import FlightMode, LandedState, Vec3
+from messages.common import FlightMode, LandedState, Quat, Vec3
 
 
 @json_message("adit.AttitudeRateThrust")
@@ -35,3 +36,43 @@ class VehicleStatus:
     armed: bool
     mode: FlightMode
     landed: LandedState
+
+
+@json_message("adit.AttitudeState")
+@dataclass(frozen=True)
+class AttitudeState:
+    """The flight controller's attitude estimate (MAVLink ATTITUDE_QUATERNION, in our frames):
+    ``q_wb`` world<-body (x, y, z, w), body rates FLU [rad/s]."""
+
+    t_ns: int
+    q_wb: Quat
+    omega_b_radps: Vec3
+
+
+class VehicleCommandKind(enum.StrEnum):
+    ARM = "arm"
+    DISARM = "disarm"
+    SET_MODE = "set_mode"
+    """Switch to ``mode`` (offboard, hold, land, ...)."""
+
+
+@json_message("adit.VehicleCommand")
+@dataclass(frozen=True)
+class VehicleCommand:
+    """A request to the flight controller, sent by the mission manager to the MAVLink bridge
+    (as a Zenoh query; the reply is a :class:`CommandResult`)."""
+
+    t_ns: int
+    kind: VehicleCommandKind
+    mode: FlightMode
+
+
+@json_message("adit.CommandResult")
+@dataclass(frozen=True)
+class CommandResult:
+    """The flight controller's answer to a :class:`VehicleCommand` (its COMMAND_ACK)."""
+
+    t_ns: int
+    kind: VehicleCommandKind
+    accepted: bool
+    detail: str

@@ -11,7 +11,7 @@ import re
 from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
-from messages.control import AttitudeRateThrust, VehicleStatus
+from messages.control import AttitudeRateThrust, AttitudeState, VehicleCommand, VehicleStatus
 from messages.navigation import NavGraph, Reference, Waypoint
 from messages.sensors import CameraCalibration, CameraImage, ImuSample, LidarScan, UwbRangeSet
 from messages.sim import MotorCommand, SimStatus, SimTruth
@@ -72,6 +72,12 @@ NAV_GRAPH = Topic("nav/graph", NavGraph)
 REFERENCE = Topic("control/reference", Reference)
 ATTITUDE_RATE_CMD = Topic("control/attitude_rate", AttitudeRateThrust)
 VEHICLE_STATUS = Topic("fcu/status", VehicleStatus)
+FCU_ATTITUDE = Topic("fcu/attitude", AttitudeState)
+FCU_IMU = Topic("fcu/imu", ImuSample)
+"""The flight controller's own IMU (HIGHRES_IMU) as forwarded by the MAVLink bridge."""
+FCU_COMMAND = Topic("fcu/command", VehicleCommand)
+"""A Zenoh *queryable* served by the MAVLink bridge: query with a VehicleCommand payload,
+the reply carries a CommandResult."""
 
 HEALTH_PREFIX = "system/health"
 LOG_PREFIX = "system/log"

@@ -22,9 +22,11 @@ from google.protobuf import descriptor_pb2, descriptor_pool
 import messages
 from messages import (
     AttitudeRateThrust,
+    AttitudeState,
     CameraCalibration,
     CameraImage,
     ClockTick,
+    CommandResult,
     Contact,
     DecodeError,
     EncodeError,
@@ -51,6 +53,8 @@ from messages import (
     StateEstimate,
     UwbRange,
     UwbRangeSet,
+    VehicleCommand,
+    VehicleCommandKind,
     VehicleStatus,
     Waypoint,
     codec_for,
@@ -139,6 +143,12 @@ def _reference() -> Reference:
 
 
 SAMPLES: dict[type, Callable[[], Any]] = {
+    AttitudeState: lambda: AttitudeState(t_ns=T0, q_wb=(0.01, -0.02, 0.0998, 0.9948),
+                                         omega_b_radps=(0.1, -0.05, 0.02)),
+    VehicleCommand: lambda: VehicleCommand(t_ns=T0, kind=VehicleCommandKind.SET_MODE,
+                                           mode=FlightMode.OFFBOARD),
+    CommandResult: lambda: CommandResult(t_ns=T0, kind=VehicleCommandKind.ARM, accepted=False,
+                                         detail="COMMAND_ACK result 1: temporarily rejected"),
     SimTruth: lambda: SimTruth(t_ns=T0, step=1234, pos_w_m=(12.5, -0.25, 3.5),
                                vel_w_mps=(3.0, 0.01, -0.02), acc_w_mps2=(0.1, 0.0, -0.05),
                                q_wb=(0.0, 0.0, 0.0998, 0.995), omega_b_radps=(0.01, -0.02, 0.2),
