@@ -1,0 +1,262 @@
+"""MPC controller core (services.controller.core) in closed loop with the T650 model under the
+simulated flight controller's rate loop (services.controller.harness)."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from messages.navigation import Reference, Waypoint
+from services.controller import ControllerParams, MpcController
+from services.controller.harness import RateLoopPlant, tilt_of_quat
+from services.tracker import Tracker
+from sim.airframe import AirframeParams, hover_thrust_norm
+
+
+def ref_at(t_ns, pos, vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), heading=0.0) -> Reference:
+    return Reference(t_ns, tuple(pos), tuple(vel), tuple(acc), (0.0, 0.0, 0.0), heading, 0.0)
+
+
+def fly(ctrl: MpcController, plant: RateLoopPlant, ticks: int, ref_fn):
+    """Closed loop for ``ticks`` controller ticks; ``ref_fn(t_ns)`` gives the reference."""
+    log = SimpleNamespace(
+        t=[], pos=[], vel=[], ref=[], tilt=[], tilt_des=[], thrust=[], fallback=[], iters=[]
+    )
+    for _ in range(ticks):
+        t = plant.t_ns
+        est = plant.estimate()
+        ref = ref_fn(t)
+        out = ctrl.step(t, est, ref)
+        plant.apply(out.command)
+        log.t.append(t * 1e-9)
+        log.pos.append(est.pos_w_m)
+        log.vel.append(est.vel_w_mps)
+        log.ref.append(ref.pos_w_m)
+        log.tilt.append(plant.tilt_rad())
+        log.tilt_des.append(tilt_of_quat(out.q_des_wb))
+        log.thrust.append(out.command.thrust_norm)
+        log.fallback.append(out.fallback)
+        log.iters.append(out.iterations)
+    for k in ("t", "pos", "vel", "ref", "tilt", "tilt_des", "thrust", "iters"):
+        setattr(log, k, np.asarray(getattr(log, k), dtype=float))
+    return log
+
+
+def check_constraints(log, p: ControllerParams) -> None:
+    assert not any(log.fallback)
+    assert log.tilt_des.max() <= p.tilt_max_rad + 1e-6  # commanded: hard
+    assert log.tilt.max() <= p.tilt_max_rad + math.radians(3.0)  # flown, attitude-loop lag
+    assert log.thrust.min() >= p.thrust_min_norm - 1e-9
+    assert log.thrust.max() <= p.thrust_max_norm + 1e-9
+    vz = log.vel[:, 2]
+    assert vz.max() <= p.vz_up_mps + 0.1  # soft constraint
+    assert vz.min() >= -p.vz_down_mps - 0.1
+
+
+def test_hover_thrust_matches_airframe():
+    p = ControllerParams()
+    assert p.hover_thrust_norm == pytest.approx(hover_thrust_norm(AirframeParams()))
+    assert 0.32 < p.hover_thrust_norm < 0.36
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+    log = fly(ctrl, plant, 200, lambda t: ref_at(t, (0.0, 0.0, 1.0)))
+    assert log.thrust[-50:] == pytest.approx(p.hover_thrust_norm, abs=0.01)
+    assert np.linalg.norm(log.pos[-1] - [0, 0, 1]) < 0.01
+
+
+TIGHT = {"tilt_max_rad": math.radians(20.0), "vz_up_mps": 0.4, "vz_down_mps": 0.3}
+
+
+@pytest.mark.parametrize(
+    "goal",
+    [(4.0, 1.0, 3.0), (-3.0, 0.0, 1.0), (2.0, -2.0, -1.0), (0.0, 0.0, 4.0), (0.0, 0.0, -2.0)],
+)
+@pytest.mark.parametrize("limits", [{}, TIGHT], ids=["default", "tight"])
+def test_step_respects_tilt_thrust_and_vertical_speed(goal, limits):
+    p = ControllerParams(**limits)
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+    log = fly(ctrl, plant, 600, lambda t: ref_at(t, goal))
+    check_constraints(log, p)
+    vz = log.vel[:, 2]
+    if goal[0] or goal[1]:
+        assert log.tilt_des.max() > (0.9 if limits else 0.6) * p.tilt_max_rad
+    vertical = limits or not (goal[0] or goal[1])
+    if vertical and goal[2] > 2.0:
+        assert vz.max() > 0.9 * p.vz_up_mps  # the vertical-speed limit is active
+    if vertical and goal[2] < 0.0:
+        assert vz.min() < -0.9 * p.vz_down_mps
+    if not limits:
+        err = np.linalg.norm(log.pos - np.asarray(goal), axis=1)
+        assert err[-1] < 0.03
+        assert err[-100:].max() < 0.05
+
+
+def test_ramp_tracking_error_small():
+    p = ControllerParams()
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.5))
+    v = np.array([1.5, 0.3, 0.2])
+
+    def ramp(t_ns):
+        t = t_ns * 1e-9
+        return ref_at(t_ns, np.array([0.0, 0.0, 1.5]) + v * t, vel=v)
+
+    log = fly(ctrl, plant, 800, ramp)
+    check_constraints(log, p)
+    err = np.linalg.norm(log.pos - log.ref, axis=1)
+    assert err.max() < 0.5  # the reference starts at 1.5 m/s, the vehicle at rest
+    assert err[300:].max() < 0.02  # drag taken out by the disturbance observer
+    assert np.linalg.norm(log.vel[-1] - v) < 0.02
+
+
+def test_tracker_in_the_loop():
+    p = ControllerParams()
+    ctrl, plant, tr = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0)), Tracker()
+    wps = {
+        0: Waypoint(0, 1, (8.0, 1.0, 2.0), 0.6, True),
+        350: Waypoint(0, 2, (4.0, -1.0, 1.2), -2.5, True),
+    }
+    current = None
+    errs, yaw_err = [], []
+    for k in range(1000):
+        current = wps.get(k, current)
+        t = plant.t_ns
+        est = plant.estimate()
+        ref = tr.step(t, current, est)
+        out = ctrl.step(t, est, ref)
+        assert not out.fallback
+        plant.apply(out.command)
+        errs.append(np.linalg.norm(np.subtract(ref.pos_w_m, est.pos_w_m)))
+        q = est.q_wb
+        yaw = math.atan2(2 * (q[3] * q[2] + q[0] * q[1]), 1 - 2 * (q[1] ** 2 + q[2] ** 2))
+        yaw_err.append(abs(math.remainder(yaw - ref.heading_rad, 2 * math.pi)))
+    errs = np.array(errs)
+    assert errs.max() < 0.06
+    assert np.mean(errs) < 0.02
+    assert errs[-1] < 0.01
+    assert max(yaw_err) < 0.1 and yaw_err[-1] < 0.01
+    assert tr.progress.reached
+    assert tr.progress.reseeds == 0
+
+
+def test_invalid_input_gives_flagged_hover():
+    p = ControllerParams()
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0), yaw=0.4)
+    est = plant.estimate()
+    cases = [
+        (est, Reference(0, (math.nan, 0.0, 1.0), (0.0,) * 3, (0.0,) * 3, (0.0,) * 3, 0.0, 0.0)),
+        (est, None),
+        (None, ref_at(0, (1.0, 0.0, 1.0))),
+        (est, ref_at(-(10**9), (1.0, 0.0, 1.0))),  # stale
+    ]
+    import dataclasses
+
+    cases.append((dataclasses.replace(est, vel_w_mps=(math.inf, 0.0, 0.0)), ref_at(0, (0, 0, 1))))
+    for e, r in cases:
+        out = ctrl.step(0, e, r)
+        assert out.fallback and out.reason
+        assert out.command.thrust_norm == pytest.approx(p.hover_thrust_norm)
+        assert out.command.rates_b_radps == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)  # level
+    # recovers on the next valid tick
+    out = ctrl.step(0, est, ref_at(0, (0.0, 0.0, 1.0), heading=0.4))
+    assert not out.fallback
+
+
+def test_fallback_levels_a_tilted_vehicle():
+    ctrl, plant = MpcController(), RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+    fly(ctrl, plant, 30, lambda t: ref_at(t, (5.0, 0.0, 1.0)))  # pitched forward now
+    est = plant.estimate()
+    out = ctrl.step(plant.t_ns, est, None)
+    assert out.fallback
+    # a forward tilt (positive pitch about body y, FLU) is levelled by a negative y rate
+    assert plant.tilt_rad() > math.radians(10.0)
+    assert out.command.rates_b_radps[1] < -0.5
+
+
+def test_solver_failure_gives_hover(monkeypatch):
+    p = ControllerParams()
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+    est, ref = plant.estimate(), ref_at(0, (1.0, 0.0, 1.0))
+    assert not ctrl.step(0, est, ref).fallback
+
+    real_solve = ctrl.solver.solve
+
+    def infeasible(raise_error=None):
+        res = real_solve(raise_error=False)
+        res.info.status, res.info.status_val = "primal infeasible", 3
+        return res
+
+    monkeypatch.setattr(ctrl.solver, "solve", infeasible)
+    out = ctrl.step(10**7, est, ref)
+    assert out.fallback and "infeasible" in out.reason
+    assert out.command.thrust_norm == pytest.approx(p.hover_thrust_norm)
+
+    def boom(raise_error=None):
+        raise RuntimeError("injected")
+
+    monkeypatch.setattr(ctrl.solver, "solve", boom)
+    out = ctrl.step(2 * 10**7, est, ref)
+    assert out.fallback and "injected" in out.reason
+    monkeypatch.setattr(ctrl.solver, "solve", real_solve)
+    assert not ctrl.step(3 * 10**7, est, ref).fallback
+
+
+def test_infeasible_bounds_give_hover():
+    """Inconsistent (lower > upper) or primal-infeasible bounds injected into the QP."""
+    p = ControllerParams()
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+    est, ref = plant.estimate(), ref_at(0, (1.0, 0.0, 1.0))
+    saved_l, saved_u = ctrl._l.copy(), ctrl._u.copy()
+    n_eq, n_tilt = ctrl._n_eq, p.n_poly * p.horizon
+    # thrust box with lower > upper
+    ctrl._l[n_eq + n_tilt : n_eq + n_tilt + p.horizon] = p.az_max_mps2 + 5.0
+    out = ctrl.step(0, est, ref)
+    assert out.fallback and "bounds" in out.reason
+    assert out.command.thrust_norm == pytest.approx(p.hover_thrust_norm)
+    ctrl._l[:] = saved_l
+    # tilt polygon that needs more vertical acceleration than the thrust allows
+    ctrl._u[n_eq : n_eq + n_tilt] = -100.0
+    out = ctrl.step(10**7, est, ref)
+    assert out.fallback and "infeasible" in out.reason
+    assert out.command.thrust_norm == pytest.approx(p.hover_thrust_norm)
+    ctrl._u[:] = saved_u
+    assert not ctrl.step(2 * 10**7, est, ref).fallback
+
+
+def test_params_validation():
+    with pytest.raises(ValueError):
+        MpcController(ControllerParams(thrust_min_norm=0.6, thrust_max_norm=0.5))
+    with pytest.raises(ValueError):
+        MpcController(ControllerParams(horizon=1))
+
+
+def test_warm_start_reduces_iterations():
+    def iters(warm: bool) -> np.ndarray:
+        ctrl = MpcController(ControllerParams(warm_start=warm))
+        plant = RateLoopPlant(pos_w=(0.0, 0.0, 1.0))
+        v = np.array([1.0, 0.0, 0.1])
+        log = fly(
+            ctrl, plant, 300, lambda t: ref_at(t, np.array([0.0, 0.0, 1.0]) + v * t * 1e-9, vel=v)
+        )
+        return log.iters
+
+    warm, cold = iters(True), iters(False)
+    assert warm.mean() < 0.7 * cold.mean()
+
+
+def test_horizon_from_tracker_preview():
+    """The tracker's own preview can replace the extrapolation of one reference sample."""
+    p = ControllerParams()
+    ctrl, plant, tr = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.0)), Tracker()
+    wp = Waypoint(0, 1, (5.0, 0.0, 1.0), 0.0, True)
+    errs = []
+    for _ in range(500):
+        t = plant.t_ns
+        est = plant.estimate()
+        ref = tr.step(t, wp, est)
+        out = ctrl.step(t, est, ref, horizon=tr.preview(t, p.horizon + 1))
+        assert not out.fallback
+        plant.apply(out.command)
+        errs.append(np.linalg.norm(np.subtract(ref.pos_w_m, est.pos_w_m)))
+    assert max(errs) < 0.05 and errs[-1] < 0.01
