@@ -101,6 +101,16 @@ def open_session(config: BusConfig) -> tuple[zenoh.Session, bool]:
         raise BusError(f"cannot join the bus via {config.hub}: {exc}") from exc
 
 
+def reply(query: Any, msg: Any) -> None:
+    """Answer a Zenoh query with a message (encoded with its codec), then release the query."""
+    codec = _codec.codec_for(type(msg))
+    try:
+        query.reply(query.key_expr, codec.encode(msg),
+                    encoding=zenoh.Encoding(_codec.zenoh_encoding(codec)))
+    finally:
+        query.drop()
+
+
 class Publisher(Generic[M]):
     """Publishes one message type on one key; encodes with the registered codec."""
 
@@ -183,6 +193,30 @@ class Bus:
     def put_raw(self, key: str, payload: bytes, encoding: str) -> None:
         """Put bytes on ``key`` with ``encoding`` (replay uses this to republish byte for byte)."""
         self.session.put(key, payload, encoding=zenoh.Encoding(encoding))
+
+    # -- queries (request/reply) -----------------------------------------------------------
+    def declare_queryable(self, key: str, callback: Callable[[Any], None]) -> Any:
+        """Serve queries on ``key``; ``callback(query)`` runs on a Zenoh thread. The query may
+        be answered later from another thread (:func:`reply`), then must be dropped."""
+        q = self.session.declare_queryable(key, callback)
+        self._own(q)
+        return q
+
+    def request(self, name: str, request: Any, reply_type: type[M],
+                timeout_s: float = 1.0) -> M:
+        """Send ``request`` (a message) as a query to ``adit/<vehicle>/<name>`` and return the
+        first reply decoded as ``reply_type``. Raises :class:`BusError` on no reply / timeout,
+        :class:`messages.DecodeError` on a malformed one."""
+        codec = _codec.codec_for(type(request))
+        replies = self.session.get(self.key(name), payload=codec.encode(request),
+                                   encoding=zenoh.Encoding(_codec.zenoh_encoding(codec)),
+                                   timeout=timeout_s)
+        reply_codec = _codec.codec_for(reply_type)
+        for reply in replies:
+            if reply.ok is None:
+                raise BusError(f"query {self.key(name)} failed: {reply.err}")
+            return reply_codec.decode(reply.ok.payload.to_bytes())
+        raise BusError(f"no reply to query {self.key(name)} within {timeout_s} s")
 
     # -- liveliness ----------------------------------------------------------------------
     def liveliness_token(self, key: str) -> Any:

@@ -36,7 +36,7 @@ from messages import codec as _codec
 from messages.common import LogLevel, ServiceState
 from messages.system import Heartbeat, LogLine
 from messages.topics import CLOCK, Topic, alive_key, health_topic, log_topic
-from services.bus import Bus, Publisher, RawSample
+from services.bus import Bus, Publisher, RawSample, reply
 from services.clock import Clock, ClockSource, SimClock, WallClock
 from services.config import NoParams
 
@@ -77,6 +77,12 @@ class _Subscription:
     handler: Callable[[Any], None]
     pending: collections.deque[RawSample]
     raw: bool = False
+    query: bool = False
+
+
+@dataclass(frozen=True)
+class _QuerySample(RawSample):
+    query: Any = None
 
 
 @dataclass(order=True)
@@ -260,6 +266,29 @@ class Service(Generic[C]):
                             collections.deque(), raw=True)
         self._attach(sub, depth)
 
+    def serve(self, role: str, handler: Callable[[Any], Any]) -> None:
+        """Answer queries on input ``role`` (a request/reply endpoint): ``handler(request)``
+        runs on the executor and returns the reply message. A malformed request is counted
+        (``decode_errors``) and gets no reply; the asker times out."""
+        topic = self.inputs.get(role)
+        if topic is None:
+            raise KeyError(f"{self.name}: {role!r} is not an input role")
+        codec = _codec.codec_for(topic.message_type)
+        sub = _Subscription(role, self.bus.key(self.topic_name(role)), codec, handler,
+                            collections.deque(maxlen=100), query=True)
+        self._subs.append(sub)
+        counters, q = self.counters, self._queue
+
+        def on_query(query: Any) -> None:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            encoding = str(query.encoding) if query.encoding is not None else ""
+            if len(sub.pending) == sub.pending.maxlen:
+                counters[f"dropped.{role}"] += 1
+            sub.pending.append(_QuerySample(sub.key, payload, encoding, query=query))
+            q.put(sub)
+
+        self._own(self.bus.declare_queryable(sub.key, on_query))
+
     def timer(self, period_s: float, callback: Callable[[int], None], *,
               clock: ClockSource | None = None, name: str = "") -> _Timer:
         """Call ``callback(t_ns)`` every ``period_s`` seconds of the service clock
@@ -333,8 +362,25 @@ class Service(Generic[C]):
             if n == 1 or n % _LOG_EVERY == 0:
                 self.log.warning(f"dropped undecodable sample on {sample.key} "
                                  f"({n} so far): {exc}")
+            if sub.query:
+                with contextlib.suppress(Exception):
+                    sample.query.drop()
+            return
+        if sub.query:
+            self._answer(sub, sample, msg)
             return
         self._call(sub.handler, msg, sub.role)
+
+    def _answer(self, sub: _Subscription, sample: Any, request: Any) -> None:
+        try:
+            result = sub.handler(request)
+            reply(sample.query, result)
+        except Exception as exc:  # noqa: BLE001 - a handler bug must not kill the node
+            self.counters["handler_errors"] += 1
+            self.last_error = f"{sub.role}: {type(exc).__name__}: {exc}"
+            self.log.error(f"query handler for {sub.role} raised:\n{traceback.format_exc()}")
+            with contextlib.suppress(Exception):
+                sample.query.drop()
 
     def _call(self, fn: Callable[[Any], None], arg: Any, what: str) -> None:
         try:

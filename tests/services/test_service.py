@@ -588,3 +588,41 @@ def test_log_lines_reach_the_bus_with_their_source(bus, start_service, typed_inb
         ("lining looks wet", "chatty"), ("a child logger's line", "chatty")]
     assert lines[0].file.endswith("test_service.py") and lines[0].line > 0
     assert [int(x.level) for x in lines[:2]] == [3, 4]
+
+
+class Commander(Service):
+    """Answers VehicleCommand queries, accepting only ARM."""
+
+    from messages.topics import FCU_COMMAND as _CMD
+
+    inputs: ClassVar = {"command": _CMD}
+
+    def setup(self) -> None:
+        self.serve("command", self._on_command)
+
+    def _on_command(self, cmd):
+        from messages.control import CommandResult, VehicleCommandKind
+
+        return CommandResult(t_ns=cmd.t_ns, kind=cmd.kind,
+                             accepted=cmd.kind is VehicleCommandKind.ARM, detail="ok")
+
+
+def test_request_reply_runs_on_the_executor_and_survives_bad_requests(bus, start_service):
+    from messages.common import FlightMode
+    from messages.control import CommandResult, VehicleCommand, VehicleCommandKind
+    from messages.topics import FCU_COMMAND
+    from services.bus import BusError
+
+    svc = start_service(Commander, bus, name="bridge")
+    arm = VehicleCommand(t_ns=5, kind=VehicleCommandKind.ARM, mode=FlightMode.UNKNOWN)
+    res = bus.request(FCU_COMMAND.name, arm, CommandResult, timeout_s=2.0)
+    assert res == CommandResult(t_ns=5, kind=VehicleCommandKind.ARM, accepted=True, detail="ok")
+    land = VehicleCommand(t_ns=6, kind=VehicleCommandKind.SET_MODE, mode=FlightMode.LAND)
+    assert not bus.request(FCU_COMMAND.name, land, CommandResult, timeout_s=2.0).accepted
+    # a malformed request is counted and unanswered; the service keeps serving
+    with pytest.raises(BusError, match="no reply"):
+        bus.request(FCU_COMMAND.name, Waypoint(t_ns=1, seq=1, c_w_m=(0.0, 0.0, 0.0),
+                                               heading_rad=0.0, hold=False),
+                    CommandResult, timeout_s=0.3)
+    assert svc.counters["decode_errors"] == 1
+    assert bus.request(FCU_COMMAND.name, arm, CommandResult, timeout_s=2.0).accepted
