@@ -33,6 +33,7 @@ from messages.control import (
     VehicleCommandKind,
     VehicleStatus,
 )
+from messages.mission import MissionPhase, MissionStatus, TrackerCommand, TrackerMode
 from messages.navigation import GraphEdge, GraphNode, NavGraph, Reference, Waypoint
 from messages.sensors import (
     CameraCalibration,
@@ -72,6 +73,8 @@ __all__ = [
     "LogLevel",
     "LogLine",
     "MessageError",
+    "MissionPhase",
+    "MissionStatus",
     "MotorCommand",
     "NavGraph",
     "PoseStamped",
@@ -83,6 +86,8 @@ __all__ = [
     "SimTruth",
     "StateEstimate",
     "Topic",
+    "TrackerCommand",
+    "TrackerMode",
     "UwbRange",
     "UwbRangeSet",
     "Vec3",

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Generic, TypeVar
 
 from messages.control import AttitudeRateThrust, AttitudeState, VehicleCommand, VehicleStatus
+from messages.mission import MissionStatus, TrackerCommand
 from messages.navigation import NavGraph, Reference, Waypoint
 from messages.sensors import CameraCalibration, CameraImage, ImuSample, LidarScan, UwbRangeSet
 from messages.sim import MotorCommand, SimStatus, SimTruth
@@ -71,6 +72,8 @@ WAYPOINT = Topic("nav/waypoint", Waypoint)
 NAV_GRAPH = Topic("nav/graph", NavGraph)
 REFERENCE = Topic("control/reference", Reference)
 ATTITUDE_RATE_CMD = Topic("control/attitude_rate", AttitudeRateThrust)
+TRACKER_COMMAND = Topic("control/tracker/command", TrackerCommand)
+MISSION_STATUS = Topic("mission/status", MissionStatus)
 VEHICLE_STATUS = Topic("fcu/status", VehicleStatus)
 FCU_ATTITUDE = Topic("fcu/attitude", AttitudeState)
 FCU_IMU = Topic("fcu/imu", ImuSample)

@@ -42,6 +42,8 @@ from messages import (
     LidarScan,
     LogLevel,
     LogLine,
+    MissionPhase,
+    MissionStatus,
     MotorCommand,
     NavGraph,
     PoseStamped,
@@ -51,6 +53,8 @@ from messages import (
     SimStatus,
     SimTruth,
     StateEstimate,
+    TrackerCommand,
+    TrackerMode,
     UwbRange,
     UwbRangeSet,
     VehicleCommand,
@@ -143,6 +147,10 @@ def _reference() -> Reference:
 
 
 SAMPLES: dict[type, Callable[[], Any]] = {
+    TrackerCommand: lambda: TrackerCommand(t_ns=T0, mode=TrackerMode.TAKEOFF, target_alt_m=3.5,
+                                           max_speed_mps=3.0),
+    MissionStatus: lambda: MissionStatus(t_ns=T0, phase=MissionPhase.NAVIGATE, distance_m=87.5,
+                                         target_length_m=200.0, reason="following the centre"),
     AttitudeState: lambda: AttitudeState(t_ns=T0, q_wb=(0.01, -0.02, 0.0998, 0.9948),
                                          omega_b_radps=(0.1, -0.05, 0.02)),
     VehicleCommand: lambda: VehicleCommand(t_ns=T0, kind=VehicleCommandKind.SET_MODE,
