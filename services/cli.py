@@ -150,7 +150,12 @@ def run() -> None:
     finished cleanly. Every command has closed its files and its bus by the time ``main``
     returns, so we flush the standard streams and exit directly.
     """
-    rc = main()
+    try:
+        rc = main()
+    except BrokenPipeError:  # `adit info x.mcap | head`
+        rc = 0
+        with contextlib.suppress(OSError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
     logging.shutdown()
     for stream in (sys.stdout, sys.stderr):
         with contextlib.suppress(Exception):

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pybullet as p
 
@@ -67,6 +68,9 @@ class CameraNodeConfig:
     frame_id: str = "camera_front_optical"
     texture_cache_dir: str = ""
     queue_depth: int = 64
+    save_frames_dir: str = ""
+    """Also write the first ``save_max`` frames as JPEG files here ("" = don't)."""
+    save_max: int = 20
 
     def __post_init__(self) -> None:
         if not 1 <= self.jpeg_quality <= 100:
@@ -125,6 +129,11 @@ class CameraNode(Service[CameraNodeConfig]):
         image = self.camera.to_message(rgb, t_ns, cfg.frame_id, cfg.jpeg_quality)
         self.frame_s_last = time.perf_counter() - t0
         self._image_pub.publish(image)
+        if cfg.save_frames_dir and self.counters["saved"] < cfg.save_max:
+            out = Path(cfg.save_frames_dir) / f"{cfg.frame_id}_{t_ns:019d}.{image.format.value}"
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_bytes(image.data)
+            self.counters["saved"] += 1
         self._calib_pub.publish(self.camera.calibration(t_ns, cfg.frame_id))
         self.counters["frames"] += 1
         self.counters["busy_ms"] += round(self.frame_s_last * 1e3)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import pybullet as p
 
@@ -29,6 +30,7 @@ from services.service import Service
 from sim.nodes.sensor_common import SampleGrid, mount_pose, sample_rng
 from sim.pybullet_world import connect_direct, load_tunnel_into_pybullet
 from sim.sensors.lidar import Lidar, LidarConfig
+from sim.worlds.meshio import write_point_cloud_ply
 from sim.worlds.spec import WorldSpec, build_world
 
 __all__ = ["LidarNode", "LidarNodeConfig"]
@@ -60,6 +62,9 @@ class LidarNodeConfig:
     seed: int = 0
     frame_id: str = "lidar"
     queue_depth: int = 64
+    save_frames_dir: str = ""
+    """Also write the first ``save_max`` scans as PLY point clouds (sensor frame) here."""
+    save_max: int = 5
 
     def __post_init__(self) -> None:
         if self.queue_depth < 2:
@@ -105,6 +110,11 @@ class LidarNode(Service[LidarNodeConfig]):
         xyzi = self.lidar.scan(pos, q)
         self.scan_s_last = time.perf_counter() - t0
         self._pub.publish(LidarScan(t_ns=c.truth.t_ns, frame_id=cfg.frame_id, xyzi=xyzi))
+        if cfg.save_frames_dir and self.counters["saved"] < cfg.save_max:
+            write_point_cloud_ply(
+                Path(cfg.save_frames_dir) / f"{cfg.frame_id}_{c.truth.t_ns:019d}.ply",
+                xyzi[:, :3], intensity=xyzi[:, 3])
+            self.counters["saved"] += 1
         self.counters["scans"] += 1
         self.counters["busy_ms"] += round(self.scan_s_last * 1e3)
 

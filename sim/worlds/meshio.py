@@ -470,3 +470,37 @@ def write_mesh(mesh: TriangleMesh, path: str | Path, *, binary: bool = True) -> 
     if ext == ".ply":
         return write_ply(mesh, path, binary=binary)
     raise ValueError(f"{path}: unknown mesh format {ext!r} (want .obj or .ply)")
+
+
+def write_point_cloud_ply(path: str | Path, xyz: np.ndarray, *,
+                          intensity: np.ndarray | None = None,
+                          rgb: np.ndarray | None = None) -> Path:
+    """Write points as a binary little-endian PLY (opens in CloudCompare/Open3D/MeshLab).
+
+    ``xyz``: (N, 3) [m]; rows with a NaN coordinate are left out. ``intensity``: (N,) float;
+    ``rgb``: (N, 3) uint8.
+    """
+    path = Path(path)
+    xyz = np.asarray(xyz, dtype=np.float64).reshape(-1, 3)
+    keep = np.isfinite(xyz).all(axis=1)
+    fields: list[tuple[str, str]] = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
+    if intensity is not None:
+        fields.append(("intensity", "<f4"))
+    if rgb is not None:
+        fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    rec = np.empty(int(keep.sum()), dtype=fields)
+    rec["x"], rec["y"], rec["z"] = xyz[keep].T
+    if intensity is not None:
+        rec["intensity"] = np.asarray(intensity, dtype=np.float32).reshape(-1)[keep]
+    if rgb is not None:
+        c = np.asarray(rgb, dtype=np.uint8).reshape(-1, 3)[keep]
+        rec["red"], rec["green"], rec["blue"] = c.T
+    ply_type = {"<f4": "float", "u1": "uchar"}
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(rec)}"]
+    header += [f"property {ply_type[t]} {n}" for n, t in fields]
+    header.append("end_header")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("wb") as f:
+        f.write(("\n".join(header) + "\n").encode("ascii"))
+        f.write(rec.tobytes())
+    return path
