@@ -206,6 +206,21 @@ def test_camera_rate_calibration_image_and_determinism(start_service, inbox) -> 
     assert 20 < rgb.mean() < 235 and rgb.std() > 10, "a lit, textured frame is not blank"
 
 
+def test_camera_and_lidar_save_frames_to_files(start_service, inbox, tmp_path) -> None:
+    """``adit sim --save-frames DIR``: the first frames as JPEG, the first scans as PLY."""
+    import dataclasses
+
+    truths = flight(51)
+    cam = dataclasses.replace(CAMERA_CFG, save_frames_dir=str(tmp_path), save_max=2)
+    images, _, _ = run_node(CameraNode, cam, truths, CAMERA_IMAGE.name, 3, start_service, inbox)
+    lid = dataclasses.replace(LIDAR_CFG, save_frames_dir=str(tmp_path), save_max=1)
+    run_node(LidarNode, lid, truths, LIDAR_SCAN.name, 3, start_service, inbox)
+    jpgs = sorted(tmp_path.glob("*.jpeg"))
+    assert [p.read_bytes() for p in jpgs] == [decode(CameraImage, images)[k].data for k in (0, 1)]
+    plys = sorted(tmp_path.glob("*.ply"))
+    assert len(plys) == 1 and plys[0].read_bytes().startswith(b"ply\nformat binary_little")
+
+
 # ------------------------------------------------------------------------------ IMU
 
 
