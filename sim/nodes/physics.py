@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from messages import codec as _codec
+from messages.common import ServiceState
 from messages.sim import MotorCommand, SimMode
 from messages.system import ClockTick
 from messages.topics import (
@@ -46,6 +47,7 @@ from messages.topics import (
 from services.bus import RawSample
 from services.clock import ClockSource
 from services.service import Service
+from sim import airframe as af
 from sim.physics_core import (
     LockstepTopic,
     PhysicsCore,
@@ -77,6 +79,11 @@ class PhysicsNodeConfig:
     resend_s: float = 0.2
     """While waiting, republish the current tick this often (wall) [s]."""
     lockstep_topics: tuple[LockstepTopic, ...] = ()
+    airframe: af.AirframeParams = field(default_factory=af.AirframeParams)
+    """The T650-class airframe: mass, inertia, thrust, motor lag, drag (SI units)."""
+    end_on_collision: bool = True
+    """A collision with the tunnel ends the flight as a failure: time stops there (the
+    status keeps reporting it) so nothing flies on through a wall."""
 
     def __post_init__(self) -> None:
         if self.tick_hz <= 0 or self.physics_hz <= 0 or self.realtime_factor <= 0:
@@ -110,7 +117,8 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
         cfg = self.config
         self.core = PhysicsCore(PhysicsCoreConfig(
             world=cfg.world, physics_hz=cfg.physics_hz, tick_hz=cfg.tick_hz, start=cfg.start,
-            wind=cfg.wind))
+            wind=cfg.wind, airframe=cfg.airframe))
+        self.ended = False
         core = self.core
         self._pose_every = max(1, round(cfg.tick_hz / cfg.pose_hz))
         self._status_every = max(1, round(cfg.tick_hz / cfg.status_hz))
@@ -176,9 +184,18 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
     # ------------------------------------------------------------------ stepping
 
     def _advance(self, command: MotorCommand | None) -> None:
+        if self.ended:
+            return
         self.core.advance(command)
         self.counters["ticks"] += 1
         self._publish_tick()
+        if self.config.end_on_collision and self.core.physics.collisions:
+            self.ended = True
+            c = self.core.physics.last_collision
+            self._pub["status"].publish(self.core.status(self.config.mode, 0.0))
+            self.set_state(ServiceState.FAILED,
+                           f"collision with the tunnel at t = {self.core.t_ns * 1e-9:.3f} s"
+                           f"{'' if c is None else f' ({c})'}: the flight ends here")
 
     def _publish_tick(self) -> None:
         core = self.core
@@ -205,7 +222,7 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
         if self.config.mode is SimMode.REALTIME:
             return
         core = self.core
-        while True:
+        while not self.ended:
             if self._command is None or self._command.step != core.step:
                 self._set_waiting("motor command")
                 return
@@ -250,7 +267,7 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
             self._anchor_wall = now - (self.core.t_ns - self._anchor_ns) * 1e-9 \
                 / cfg.realtime_factor
             target_ns = self.core.t_ns + self.core.tick_ns
-        while self.core.t_next_ns <= target_ns:
+        while self.core.t_next_ns <= target_ns and not self.ended:
             self._advance(self._command)
 
     def _watchdog(self, _t_ns: int) -> None:

@@ -168,3 +168,38 @@ def test_realtime_mode_runs_without_a_flight_controller(bus, start_service,
     truths.wait_for(lambda it: any(t.step >= 100 for t in it), timeout_s=5.0)
     assert time.monotonic() - t0 > 0.35
 
+
+
+class _FullThrust:
+    """A stand-in flight controller that answers every truth with near-full thrust."""
+
+    def __init__(self, bus: Bus) -> None:
+        from messages.topics import SIM_MOTORS
+
+        self.pub = bus.publisher(SIM_MOTORS.name, MotorCommand)
+        self.sub = bus.subscribe_raw(bus.key(SIM_TRUTH.name), self._on_truth)
+
+    def _on_truth(self, sample) -> None:
+        from messages import decode
+
+        t = decode(SimTruth, sample.payload)
+        self.pub.publish(MotorCommand(t_ns=t.t_ns, step=t.step, armed=True,
+                                      motors_norm=(0.9,) * 4))
+
+
+def test_a_collision_ends_the_flight(bus, start_service, typed_inbox, wait_until) -> None:
+    """Straight up into the crown: the collision is reported, time stops, the node FAILED."""
+    from messages.common import ServiceState
+
+    status = typed_inbox(bus, SIM_STATUS.name, SimStatus)
+    _FullThrust(bus)
+    node = start_service(PhysicsNode, bus, name="physics",
+                         config=PhysicsNodeConfig(world=WORLD, mode=SimMode.FAST))
+    status.wait_for(lambda it: any(s.collisions >= 1 for s in it), timeout_s=30.0)
+    wait_until(lambda: node.state is ServiceState.FAILED, what="the flight to end")
+    stopped_at = node.core.step
+    assert "collision" in node.last_error
+    hit = next(s for s in status.items if s.collisions >= 1).last_collision
+    assert hit is not None and hit.pos_w_m[2] > 5.0  # the arch, ~7 m up
+    time.sleep(0.3)  # nothing to wait for: time must simply not move any more
+    assert node.core.step == stopped_at
