@@ -18,6 +18,8 @@ Layout::
     restart = { policy = "on-failure", max_restarts = 5, window_s = 60.0 }
     [services.<name>.params]     # the service's Config dataclass
     [services.<name>.topics]     # role = "topic/name" remaps
+
+A service with ``enabled = false`` is left out, and dependencies on it are dropped.
 """
 
 from __future__ import annotations
@@ -219,12 +221,14 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None) -
         raise ConfigError("expected a table of services", path, src.line_of("services"),
                           "services")
     specs: dict[str, ServiceSpec] = {}
+    disabled: set[str] = set()
     for name, table in services_raw.items():
         where = f"services.{name}"
         if not isinstance(table, dict):
             raise ConfigError("expected a table", path, src.line_of(where), where)
         st = build_config(_ServiceTable, table, source=src, prefix=where)
         if not st.enabled:
+            disabled.add(name)
             continue
         try:
             cls = resolve_kind(st.kind)
@@ -245,7 +249,10 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None) -
             topics=types.MappingProxyType(dict(st.topics)),
         )
 
-    for name, spec in specs.items():
+    for name, spec in list(specs.items()):
+        if disabled & set(spec.depends_on):  # a disabled service is simply not waited for
+            specs[name] = spec = dataclasses.replace(
+                spec, depends_on=tuple(d for d in spec.depends_on if d not in disabled))
         for dep in spec.depends_on:
             if dep not in specs:
                 key = f"services.{name}.depends_on"

@@ -352,3 +352,9 @@ def test_replace_bus():
     assert (q.bus.hub, q.bus.vehicle) == ("tcp/127.0.0.1:17447", "x")
     assert p.bus.hub == "tcp/127.0.0.1:7447"
     assert q.services == p.services
+
+
+def test_a_disabled_dependency_is_dropped_not_an_error():
+    p = load_profile(CHATTER, dict([parse_override("services.talker.enabled=false")]))
+    assert set(p.services) == {"recorder", "listener"}
+    assert p.service("listener").depends_on == ()

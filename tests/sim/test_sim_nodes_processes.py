@@ -28,7 +28,11 @@ def free_port() -> int:
 
 def test_sim_profile_is_valid() -> None:
     profile = load_profile(ROOT / "deploy" / "sim.toml")
-    assert list(profile.services) == ["recorder", "fcu", "physics"]
+    assert set(profile.services) == {"recorder", "fcu", "lidar", "camera", "imu", "uwb",
+                                     "physics"}
+    assert list(profile.services)[-1] == "physics"  # every sensor is up before time starts
+    gated = {g.topic for g in profile.service("physics").config.lockstep_topics}
+    assert gated == {"sensors/lidar/points", "sensors/camera/front/image"}
     assert profile.service("physics").clock.value == "wall"
     assert profile.service("fcu").clock.value == "sim"
 
@@ -45,18 +49,26 @@ def test_launch_sim_profile_advances_sim_time_and_records_truth(tmp_path: Path) 
          "--run-dir", str(run), "--no-status",
          "--set", "services.physics.params.mode=\"fast\"",
          "--set", "services.fcu.params.network=false",
-         "--set", "services.fcu.params.auto_takeoff_alt_m=1.0"],
+         "--set", "services.fcu.params.auto_takeoff_alt_m=1.0",
+         # a light sensor set for 2 shared cores: small LiDAR (still gating), no camera
+         "--set", "services.lidar.params.channels=32",
+         "--set", "services.lidar.params.columns=256",
+         "--set", "services.camera.enabled=false",
+         "--set", 'services.physics.params.lockstep_topics=[{topic="sensors/lidar/points", '
+                  'period_s=0.1}]'],
         cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     truth_c, cmd_c = codec.codec_for(SimTruth), codec.codec_for(MotorCommand)
-    truths, cmds = [], []
+    truths, cmds, scans = [], [], 0
     with Recording(run / "sim.mcap") as rec:
         for m in rec.messages():
             if m.key.endswith("sim/ground_truth/state"):
                 truths.append(truth_c.decode(m.payload))
             elif m.key.endswith("sim/fcu/motors"):
                 cmds.append(cmd_c.decode(m.payload))
-    assert truths and cmds
+            elif m.key.endswith("sensors/lidar/points"):
+                scans += 1
+    assert truths and cmds and scans
     assert max(t.t_ns for t in truths) > 1_000_000_000  # > 1 s of sim time in ~3 s of wall
     steps = [t.step for t in truths]
     assert steps == sorted(steps)
