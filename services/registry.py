@@ -19,6 +19,11 @@ KINDS: dict[str, str] = {
     "sim.camera": "sim.nodes.camera:CameraNode",
     "sim.imu": "sim.nodes.imu:ImuNode",
     "sim.uwb": "sim.nodes.uwb:UwbNode",
+    "mavlink_bridge": "services.mavlink_bridge.node:MavlinkBridge",
+    "navigator": "services.navigator.node:NavigatorNode",
+    "tracker": "services.tracker.node:TrackerNode",
+    "controller": "services.controller.node:ControllerNode",
+    "localisation": "services.localisation.node:LocalisationNode",
 }
 
 

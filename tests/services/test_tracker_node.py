@@ -1,0 +1,188 @@
+"""The tracker node over the in-memory bus on a sim clock: modes, 100 Hz references, continuity."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from messages.common import EstimateHealth
+from messages.mission import TrackerCommand, TrackerMode
+from messages.navigation import Reference, Waypoint
+from messages.state import StateEstimate
+from messages.system import ClockTick
+from messages.topics import CLOCK, REFERENCE, STATE_ESTIMATE, TRACKER_COMMAND, WAYPOINT
+from services.config import build_config
+from services.registry import resolve_kind
+from services.tracker.core import TrackerParams
+from services.tracker.node import TrackerNode, TrackerNodeConfig
+
+MS = 1_000_000
+DT_NS = 10 * MS
+P = TrackerParams()
+
+
+def estimate(pos, t_ns: int, vel=(0.0, 0.0, 0.0)) -> StateEstimate:
+    return StateEstimate(t_ns, "world", tuple(float(v) for v in pos),
+                         tuple(float(v) for v in vel), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0),
+                         (0.0,) * 9, (0.0,) * 9, EstimateHealth.HEALTHY)
+
+
+def arr(refs: list[Reference], name: str) -> np.ndarray:
+    return np.array([getattr(r, name) for r in refs], dtype=float)
+
+
+def check_continuity(refs: list[Reference]) -> None:
+    """100 Hz stamps, and no jump: each sample follows the last within the jerk limit."""
+    assert (np.diff([r.t_ns for r in refs]) == DT_NS).all()
+    dt = DT_NS * 1e-9
+    pos, vel, acc = arr(refs, "pos_w_m"), arr(refs, "vel_w_mps"), arr(refs, "acc_w_mps2")
+    jmax = np.array([P.jmax_xy_mps3, P.jmax_xy_mps3, P.jmax_z_mps3])
+    assert (np.abs(np.diff(acc, axis=0)) <= jmax * dt + 1e-6).all()
+    assert (np.abs(np.diff(vel, axis=0)) <= np.abs(acc[:-1]) * dt + jmax * dt**2 + 1e-6).all()
+    dp = np.abs(pos[1:] - pos[:-1] - vel[:-1] * dt - 0.5 * acc[:-1] * dt * dt)
+    assert (dp <= jmax * dt**3 / 6.0 + 1e-6).all()
+
+
+class Rig:
+    """Drives the node's sim clock tick by tick; a perfect vehicle follows the reference."""
+
+    def __init__(self, bus, start_service, typed_inbox, wait_until, pos=(0.0, 0.0, 0.0)) -> None:
+        self.wait_until = wait_until
+        self.refs = typed_inbox(bus, REFERENCE.name, Reference)
+        self.svc = start_service(TrackerNode, bus, name="tracker")
+        self.clock = bus.publisher(CLOCK.name, ClockTick)
+        self.est = bus.publisher(STATE_ESTIMATE.name, StateEstimate)
+        self.cmd = bus.publisher(TRACKER_COMMAND.name, TrackerCommand)
+        self.wp = bus.publisher(WAYPOINT.name, Waypoint)
+        self.t_ns = 0
+        self.tick(1)  # start the clock
+        self.send(self.est, estimate(pos, self.t_ns), "rx.estimate")
+
+    def send(self, pub, msg, counter: str) -> None:
+        n = self.svc.counters[counter]
+        pub.publish(msg)  # (samples of different keys may overtake each other: wait)
+        self.wait_until(lambda: self.svc.counters[counter] > n, what=counter)
+
+    def command(self, mode: TrackerMode, alt: float = 0.0) -> None:
+        self.send(self.cmd, TrackerCommand(self.t_ns, mode, alt, 0.0), "rx.command")
+
+    def waypoint(self, seq: int, pos, heading: float = 0.0) -> None:
+        self.send(self.wp, Waypoint(self.t_ns, seq, tuple(pos), heading, False), "rx.waypoint")
+
+    def tick(self, n: int) -> None:
+        for _ in range(n):
+            ticks = self.svc.counters["ticks"]
+            self.t_ns += DT_NS
+            self.clock.publish(ClockTick(self.t_ns))
+            self.wait_until(lambda t=ticks: self.svc.counters["ticks"] > t, what="a tick")
+
+    def fly(self, n: int) -> list[Reference]:
+        """``n`` ticks in lockstep; the vehicle (estimate) follows the reference."""
+        first = len(self.refs)
+        for _ in range(n):
+            self.tick(1)
+            ref = self.refs.wait_for(lambda items: items and items[-1].t_ns == self.t_ns)[-1]
+            if self.svc.counters["ticks"] % 5 == 0:
+                self.est.publish(estimate(ref.pos_w_m, ref.t_ns, ref.vel_w_mps))
+        return self.refs.items[first:]
+
+
+@pytest.fixture
+def rig(bus, start_service, typed_inbox, wait_until):
+    return Rig(bus, start_service, typed_inbox, wait_until)
+
+
+def test_idle_publishes_nothing(rig):
+    rig.tick(50)
+    assert len(rig.refs) == 0
+    rig.waypoint(1, (3.0, 0.0, 1.0))  # a waypoint is not flown while idle
+    rig.tick(20)
+    assert len(rig.refs) == 0 and rig.svc.counters["ticks"] == 71
+
+
+def test_takeoff_climbs_at_100hz_with_continuity(rig):
+    rig.command(TrackerMode.TAKEOFF, 1.5)
+    refs = rig.fly(450)
+    check_continuity(refs)
+    z = arr(refs, "pos_w_m")[:, 2]
+    assert z[0] == pytest.approx(0.0, abs=1e-3)
+    assert (np.diff(z) >= -1e-9).all() and z[-1] == pytest.approx(1.5, abs=1e-6)
+    assert np.abs(arr(refs, "vel_w_mps")[:, 2]).max() <= P.takeoff_vmax_z_mps + 1e-6
+    assert np.abs(arr(refs, "pos_w_m")[:, :2]).max() < 1e-9  # straight up
+    assert rig.svc.counters["reseeds"] == 0 and rig.svc.counters["reference_jumps"] == 0
+    # a repeated takeoff command changes nothing
+    rig.command(TrackerMode.TAKEOFF, 1.5)
+    assert rig.svc.counters["commands_repeated"] == 1
+
+
+def test_follow_moves_toward_the_waypoint_then_hold_brakes(bus, start_service, typed_inbox,
+                                                           wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until, pos=(0.0, 0.0, 1.5))
+    rig.command(TrackerMode.HOLD)
+    hover = rig.fly(10)
+    assert all(r.pos_w_m == pytest.approx((0.0, 0.0, 1.5)) for r in hover)
+    rig.waypoint(1, (5.0, 0.0, 1.5))  # not flown in HOLD
+    rig.fly(5)
+    rig.command(TrackerMode.FOLLOW)  # the latest waypoint is flown on entering FOLLOW
+    moving = rig.fly(150)
+    x = arr(moving, "pos_w_m")[:, 0]
+    assert (np.diff(x) >= -1e-9).all() and 1.0 < x[-1] < 5.0
+    assert np.hypot(*arr(moving, "vel_w_mps")[:, :2].T).max() <= P.vmax_xy_mps + 1e-6
+    rig.waypoint(2, (5.0, 1.0, 1.5), heading=0.3)  # a new waypoint: replans without a jump
+    moving += rig.fly(30)
+    assert rig.svc.counters["waypoints_flown"] == 2
+    rig.command(TrackerMode.HOLD)
+    braking = rig.fly(200)
+    refs = hover + moving + braking
+    check_continuity(moving + braking)
+    speed = np.linalg.norm(arr(braking, "vel_w_mps"), axis=1)
+    assert speed[0] > 0.5 and speed[-1] < 1e-6  # brakes to rest ...
+    stop_x = braking[-1].pos_w_m[0]
+    assert stop_x < 5.0 - 1e-3  # ... short of the goal, and holds there
+    assert all(r.pos_w_m == pytest.approx(braking[-1].pos_w_m, abs=1e-9) for r in braking[-20:])
+    assert rig.svc.counters["reference_jumps"] == 0 and rig.svc.counters["reseeds"] == 0
+    assert len(refs) == len({r.t_ns for r in refs})
+
+
+def test_land_descends_slowly_to_the_floor(bus, start_service, typed_inbox, wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until, pos=(1.0, 2.0, 1.0))
+    rig.command(TrackerMode.LAND)
+    refs = rig.fly(420)
+    check_continuity(refs)
+    pos = arr(refs, "pos_w_m")
+    assert np.allclose(pos[:, :2], (1.0, 2.0)) and (np.diff(pos[:, 2]) <= 1e-9).all()
+    assert pos[-1, 2] == pytest.approx(0.0, abs=1e-6)
+    cfg = TrackerNodeConfig()
+    assert np.abs(arr(refs, "vel_w_mps")[:, 2]).max() <= cfg.land_vmax_z_mps + 1e-6
+    # IDLE on the ground: references stop
+    rig.command(TrackerMode.IDLE)
+    n = len(rig.refs)
+    rig.tick(20)
+    assert len(rig.refs) == n
+
+
+def test_stale_waypoint_is_not_flown_and_no_estimate_no_reference(bus, start_service,
+                                                                  typed_inbox, wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until, pos=(0.0, 0.0, 1.0))
+    rig.tick(100)  # the estimate is now 1 s old
+    rig.command(TrackerMode.FOLLOW)
+    rig.tick(5)
+    assert len(rig.refs) == 0 and rig.svc.counters["unseeded"] == 5  # no fresh estimate
+    rig.send(rig.est, estimate((0.0, 0.0, 1.0), rig.t_ns), "rx.estimate")
+    rig.send(rig.wp, Waypoint(rig.t_ns - 2_000 * MS, 7, (4.0, 0.0, 1.0), 0.0, False),
+             "rx.waypoint")
+    refs = rig.fly(50)
+    assert rig.svc.counters["waypoints_stale"] == 1
+    assert all(r.pos_w_m == pytest.approx((0.0, 0.0, 1.0)) for r in refs)  # holds
+
+
+def test_config_from_toml_table_and_registry():
+    cfg = build_config(TrackerNodeConfig, {"params": {"vmax_xy_mps": 1.5}, "rate_hz": 50,
+                                           "land_vmax_z_mps": 0.2})
+    assert cfg.params.vmax_xy_mps == 1.5 and cfg.rate_hz == 50.0
+    assert resolve_kind("tracker") is TrackerNode
+    with pytest.raises(ValueError):
+        TrackerNodeConfig(rate_hz=0.0)
+    assert math.isclose(TrackerNodeConfig().rate_hz, 100.0)
