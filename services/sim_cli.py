@@ -77,3 +77,40 @@ def sim(args: argparse.Namespace) -> int:
     profile = load_profile(args.profile, overrides)
     return Supervisor(profile, run_dir=args.run_dir, duration_s=args.duration,
                       show_status=not args.no_status).run()
+
+
+def add_world_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--world", default="highway", metavar="highway|mine|FILE",
+                   help="the tunnel: a built-in world or a mesh file (default highway)")
+    p.add_argument("--length", type=float, default=250.0, metavar="M",
+                   help="length of a built-in world [m] (default 250)")
+    p.add_argument("--curve-radius", type=float, default=0.0, metavar="M",
+                   help="highway: horizontal curve radius [m], + turns left (default straight)")
+    p.add_argument("--grade", type=float, default=0.0, help="highway: rise over run")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="folder for the mesh (OBJ, PLY), design profiles and centreline")
+
+
+def world(args: argparse.Namespace) -> int:
+    """``adit world``: export a world's ground truth (mesh, design profiles, true centreline)."""
+    from sim.worlds.errors import WorldFileError
+    from sim.worlds.spec import WorldKind, WorldSpec, build_world
+
+    try:
+        if args.world in ("highway", "mine"):
+            spec = WorldSpec(kind=WorldKind(args.world), length_m=args.length,
+                             curve_radius_m=args.curve_radius, grade=args.grade, seed=args.seed)
+        else:
+            spec = WorldSpec(kind=WorldKind.FILE, mesh_path=args.world, seed=args.seed)
+        tunnel = build_world(spec)
+    except (ValueError, WorldFileError) as exc:
+        print(f"adit world: {exc}", file=sys.stderr)
+        return 2
+    files = tunnel.export(args.out)
+    areas = tunnel.profiles.areas()
+    print(f"{tunnel.name}: {tunnel.centreline.stations[-1]:.1f} m, {len(tunnel.mesh.faces)} "
+          f"triangles, design area {min(areas):.2f}..{max(areas):.2f} m2")
+    for what, path in files.items():
+        print(f"  {what:<16} {path}")
+    return 0
