@@ -24,6 +24,7 @@ KINDS: dict[str, str] = {
     "tracker": "services.tracker.node:TrackerNode",
     "controller": "services.controller.node:ControllerNode",
     "localisation": "services.localisation.node:LocalisationNode",
+    "mission": "services.mission.node:MissionNode",
 }
 
 
