@@ -1,0 +1,131 @@
+"""``controller`` node over the in-memory bus with a sim clock: 100 Hz commands of sim time,
+nothing before a reference, hover fallback on stale inputs."""
+
+from __future__ import annotations
+
+import pytest
+
+from messages.common import EstimateHealth, ServiceState
+from messages.control import AttitudeRateThrust
+from messages.navigation import Reference
+from messages.state import StateEstimate
+from messages.system import ClockTick
+from messages.topics import ATTITUDE_RATE_CMD, CLOCK, REFERENCE, STATE_ESTIMATE
+from services.config import build_config
+from services.controller.core import ControllerParams
+from services.controller.node import ControllerNode, ControllerNodeConfig
+from services.registry import resolve_kind
+
+MS = 1_000_000
+EYE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+def _estimate(t_ns: int, pos=(0.0, 0.0, 2.0)) -> StateEstimate:
+    return StateEstimate(t_ns=t_ns, frame_id="world", pos_w_m=pos, vel_w_mps=(0.0, 0.0, 0.0),
+                         q_wb=(0.0, 0.0, 0.0, 1.0), omega_b_radps=(0.0, 0.0, 0.0),
+                         pos_cov_w_m2=EYE, vel_cov_w_m2ps2=EYE, health=EstimateHealth.HEALTHY)
+
+
+def _reference(t_ns: int, pos=(0.0, 0.0, 2.0)) -> Reference:
+    return Reference(t_ns=t_ns, pos_w_m=pos, vel_w_mps=(0.0, 0.0, 0.0),
+                     acc_w_mps2=(0.0, 0.0, 0.0), jerk_w_mps3=(0.0, 0.0, 0.0), heading_rad=0.0,
+                     heading_rate_radps=0.0)
+
+
+class Rig:
+    def __init__(self, bus, start_service, typed_inbox, wait_until, **config) -> None:
+        self.cmds = typed_inbox(bus, ATTITUDE_RATE_CMD.name, AttitudeRateThrust)
+        self.svc = start_service(ControllerNode, bus, name="controller",
+                                 config=ControllerNodeConfig(**config))
+        self.clock = bus.publisher(CLOCK.name, ClockTick)
+        self.est = bus.publisher(STATE_ESTIMATE.name, StateEstimate)
+        self.ref = bus.publisher(REFERENCE.name, Reference)
+        self.wait_until = wait_until
+        self.ticks = 0
+
+    def tick(self, t_ns: int, *, estimate: bool = True, reference: bool = True,
+             ref_pos=(0.0, 0.0, 2.0)) -> None:
+        """Publish the inputs stamped ``t_ns``, then the clock tick; wait until it is handled."""
+        svc = self.svc  # topics are delivered independently: wait for each input to land
+        if estimate:
+            self.est.publish(_estimate(t_ns))
+            self.wait_until(lambda: svc.estimate is not None and svc.estimate.t_ns == t_ns)
+        if reference:
+            self.ref.publish(_reference(t_ns, ref_pos))
+            self.wait_until(lambda: svc.reference is not None and svc.reference.t_ns == t_ns)
+        due = t_ns // (10 * MS)  # 100 Hz timer: periods elapsed
+        self.clock.publish(ClockTick(t_ns=t_ns))
+        assert self.svc.clock.wait_until(t_ns, timeout_s=5.0)
+        c = self.svc.counters  # both are counted last in a tick
+        self.wait_until(lambda: c["commands"] + c["waiting_for_reference"] >= due,
+                        what=f"tick {t_ns}")
+
+
+def test_kind_and_config_from_toml_tables() -> None:
+    assert resolve_kind("controller") is ControllerNode
+    cfg = build_config(ControllerNodeConfig, {
+        "controller": {"horizon": 20, "q_pos": [50, 50, 70], "airframe": {}},
+        "estimate_max_age_s": 0.2})
+    assert cfg.controller.horizon == 20 and cfg.controller.q_pos == (50.0, 50.0, 70.0)
+    with pytest.raises(ValueError, match="rate_hz"):
+        ControllerNodeConfig(rate_hz=50.0)
+    assert ControllerNodeConfig(rate_hz=50.0, controller=ControllerParams(rate_hz=50.0))
+
+
+def test_commands_at_100_hz_of_sim_time_only_after_a_reference(bus, start_service, typed_inbox,
+                                                               wait_until) -> None:
+    rig = Rig(bus, start_service, typed_inbox, wait_until)
+    for k in range(1, 26):  # 250 Hz ticks for 0.1 s: estimates but no reference
+        rig.tick(k * 4 * MS, reference=False)
+    assert rig.svc.counters["ticks"] == 10
+    assert rig.svc.counters["waiting_for_reference"] == 10
+    assert len(rig.cmds) == 0
+    for k in range(26, 276):  # one more second with a reference held at the estimate
+        rig.tick(k * 4 * MS, ref_pos=(0.5, 0.0, 2.0))
+    cmds = rig.cmds.wait_for(100)
+    assert len(cmds) == 100
+    stamps = [c.t_ns for c in cmds]
+    assert stamps == sorted(stamps)
+    assert (stamps[-1] - stamps[0]) / (len(stamps) - 1) == pytest.approx(10 * MS, rel=0.02)
+    assert all(c.t_ns - s <= 4 * MS for c, s in zip(cmds, range(110 * MS, 1101 * MS, 10 * MS),
+                                                     strict=False))
+    svc = rig.svc
+    assert svc.counters["commands"] == 100 and svc.counters["fallback"] == 0
+    assert svc.state is ServiceState.RUNNING
+    assert not svc.last_output.fallback
+    # a reference 0.5 m ahead: the MPC pitches forward (positive pitch rate at some point)
+    assert max(c.rates_b_radps[1] for c in cmds) > 0.05
+
+
+def test_stale_estimate_gives_flagged_hover_fallback_then_recovers(bus, start_service,
+                                                                   typed_inbox, wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until)
+    hover = rig.svc.config.controller.hover_thrust_norm
+    for k in range(1, 21):  # 0.2 s fine
+        rig.tick(k * 10 * MS)
+    assert rig.svc.counters["fallback"] == 0
+    for k in range(21, 51):  # estimate stops: stale after 0.1 s
+        rig.tick(k * 10 * MS, estimate=False)
+    svc = rig.svc
+    assert svc.counters["fallback.stale_estimate"] == 30 - 10
+    assert svc.counters["fallback"] == 20
+    assert svc.last_output.fallback
+    assert svc.state is ServiceState.DEGRADED
+    cmds = rig.cmds.wait_for(50)
+    assert all(c.thrust_norm == pytest.approx(hover) for c in cmds[-20:])
+    for k in range(51, 61):  # the estimate is back
+        rig.tick(k * 10 * MS)
+    assert not svc.last_output.fallback
+    assert svc.state is ServiceState.RUNNING
+    assert svc.counters["fallback"] == 20 and svc.counters["commands"] == 60
+
+
+def test_stale_reference_gives_hover_fallback(bus, start_service, typed_inbox, wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until, reference_max_age_s=0.2)
+    rig.tick(10 * MS)
+    for k in range(2, 41):
+        rig.tick(k * 10 * MS, reference=False)
+    svc = rig.svc
+    assert svc.counters["fallback.stale_reference"] == 40 - 21
+    assert svc.state is ServiceState.DEGRADED
+    assert len(rig.cmds.wait_for(40)) == 40

@@ -1,0 +1,162 @@
+"""``localisation`` node over the in-memory bus: simulated IMU (250 Hz) + FCU attitude + UWB
+ranges (10 Hz, anchors along a 100 m highway tunnel) in, a StateEstimate per IMU sample out that
+tracks the truth; outliers gated; attitude required."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from messages.common import EstimateHealth, ServiceState
+from messages.control import AttitudeState
+from messages.sensors import ImuSample, UwbRangeSet
+from messages.state import StateEstimate
+from messages.topics import FCU_ATTITUDE, IMU, STATE_ESTIMATE, UWB_RANGES
+from services.config import build_config
+from services.localisation.core import LocalisationConfig
+from services.localisation.node import InitMode, LocalisationNode, LocalisationNodeConfig
+from services.registry import resolve_kind
+from sim.sensors.imu import Imu, ImuConfig
+from sim.sensors.uwb import AnchorLayout, Uwb, UwbConfig, anchors_along_tunnel
+from sim.worlds.tunnel import highway_tunnel
+
+IMU_HZ = 250
+DT_NS = 1_000_000_000 // IMU_HZ
+UWB_EVERY = IMU_HZ // 10
+YAW = 0.3
+Q_WB = (0.0, 0.0, math.sin(YAW / 2), math.cos(YAW / 2))
+P0 = np.array([3.0, 0.5, 1.5])
+_TUNNEL = highway_tunnel(100.0)
+# every 20 m an anchor on each wall, 2.5 m and 5.5 m above the floor, swapping sides: with one
+# height only, the height is poorly observable (see tests/services/test_localisation.py)
+ANCHORS = [replace(a, anchor_id=f"{a.anchor_id}{tag}")
+           for tag, h, side in (("L", 2.5, 1), ("H", 5.5, -1))
+           for a in anchors_along_tunnel(_TUNNEL, AnchorLayout(height_m=h, first_side=side))]
+
+
+def truth(t_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Hover for 1 s, then a smooth start along the tunnel (x) to 1 m/s: position, accel."""
+    tau = max(t_s - 1.0, 0.0)
+    w = 2.0 * math.pi / 4.0
+    if tau > 2.0:  # half a period of acceleration, then constant speed
+        x = 2.0 * 0.5 + (tau - 2.0) * 1.0
+        ax = 0.0
+    else:
+        x = 0.5 * (tau - math.sin(w * tau) / w)
+        ax = 0.5 * w * math.sin(w * tau)
+    return P0 + np.array([x, 0.0, 0.0]), np.array([ax, 0.0, 0.0])
+
+
+class Rig:
+    def __init__(self, bus, start_service, typed_inbox, wait_until, **config) -> None:
+        self.estimates = typed_inbox(bus, STATE_ESTIMATE.name, StateEstimate)
+        config.setdefault("initial_pos_w_m", tuple(P0))
+        self.svc = start_service(LocalisationNode, bus, name="localisation",
+                                 config=LocalisationNodeConfig(**config))
+        self.imu_pub = bus.publisher(IMU.name, ImuSample)
+        self.att_pub = bus.publisher(FCU_ATTITUDE.name, AttitudeState)
+        self.uwb_pub = bus.publisher(UWB_RANGES.name, UwbRangeSet)
+        self.imu = Imu(ImuConfig(rate_hz=IMU_HZ), seed=3)
+        self.uwb = Uwb(ANCHORS, UwbConfig(outlier_prob=0.0), seed=4)
+        self.wait_until = wait_until
+        self.truth: dict[int, np.ndarray] = {}
+        self.outliers = 0
+
+    def fly(self, t_end_s: float, *, attitude: bool = True, outlier_every: int = 0,
+            sync: bool = True) -> None:
+        svc = self.svc
+        if attitude:
+            self.att_pub.publish(AttitudeState(t_ns=0, q_wb=Q_WB, omega_b_radps=(0, 0, 0)))
+            self.wait_until(lambda: svc._attitude is not None)
+        for k in range(int(t_end_s * IMU_HZ) + 1):
+            t_ns = k * DT_NS
+            pos, acc = truth(t_ns * 1e-9)
+            self.truth[t_ns] = pos
+            if attitude:
+                self.att_pub.publish(AttitudeState(t_ns=t_ns, q_wb=Q_WB,
+                                                   omega_b_radps=(0.0, 0.0, 0.0)))
+            reading = self.imu.step(acc, Q_WB, (0.0, 0.0, 0.0), dt_s=DT_NS * 1e-9)
+            self.imu_pub.publish(Imu.to_message(reading, t_ns))
+            if k % UWB_EVERY == 0:
+                ranges = self.uwb.measure_message(pos, t_ns)
+                n = k // UWB_EVERY
+                if outlier_every and n % outlier_every == outlier_every - 1 and ranges.ranges:
+                    r0 = ranges.ranges[0]
+                    bad = type(r0)(**{**r0.__dict__, "range_m": r0.range_m + 5.0})
+                    ranges = UwbRangeSet(ranges.t_ns, ranges.tag_id, (bad, *ranges.ranges[1:]))
+                    self.outliers += 1
+                self.uwb_pub.publish(ranges)
+                if sync:  # lockstep every ranging cycle (the IMU queue never overflows)
+                    self.wait_until(lambda n=k + 1: svc.counters["imu_samples"] >= n,
+                                    what=f"imu sample {k}")
+        done = "imu_samples" if attitude else "imu_without_attitude"
+        self.wait_until(lambda: svc.counters[done] >= int(t_end_s * IMU_HZ) + 1)
+
+
+def test_kind_and_config_from_toml_tables() -> None:
+    assert resolve_kind("localisation") is LocalisationNode
+    cfg = build_config(LocalisationNodeConfig, {
+        "ekf": {"range_std_m": 0.15, "positive_gate_sigma": 2.0},
+        "init_mode": "multilateration", "initial_pos_w_m": [2, 0, 0.3],
+        "anchors": [["A000", [10.0, 5.95, 2.5]]], "output_rate_hz": 100})
+    assert cfg.init_mode is InitMode.MULTILATERATION and cfg.ekf.range_std_m == 0.15
+    assert cfg.anchors == (("A000", (10.0, 5.95, 2.5)),)
+    with pytest.raises(ValueError):
+        LocalisationNodeConfig(output_rate_hz=-1.0)
+
+
+def test_estimate_tracks_truth_at_imu_rate_and_gates_outliers(bus, start_service, typed_inbox,
+                                                              wait_until) -> None:
+    rig = Rig(bus, start_service, typed_inbox, wait_until)
+    rig.fly(6.0, outlier_every=5)
+    n = int(6.0 * IMU_HZ) + 1
+    est = rig.estimates.wait_for(n)
+    svc = rig.svc
+    assert len(est) == n and svc.counters["published"] == n
+    stamps = [e.t_ns for e in est]
+    assert stamps == sorted(stamps)
+    rate = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
+    assert rate >= 100.0 and rate == pytest.approx(IMU_HZ, rel=0.01)
+    err = np.array([np.linalg.norm(np.asarray(e.pos_w_m) - rig.truth[e.t_ns]) for e in est])
+    settled = np.array([e.t_ns >= 1_000_000_000 for e in est])
+    rmse = float(np.sqrt(np.mean(err[settled] ** 2)))
+    assert rmse < 0.3, rmse
+    assert err[settled].max() < 0.6
+    last = est[-1]
+    assert last.health is EstimateHealth.HEALTHY
+    assert abs(last.vel_w_mps[0] - 1.0) < 0.3
+    assert last.q_wb == pytest.approx(Q_WB)
+    assert svc.state is ServiceState.RUNNING
+    assert svc.counters["ranges_gated"] >= rig.outliers >= 10
+    assert svc.counters["ranges_accepted"] > 2 * svc.counters["ranges_gated"]
+    assert svc.counters.get("dropped.imu", 0) == 0
+    assert svc.counters["imu_out_of_order"] == 0
+
+
+def test_imu_without_fcu_attitude_is_not_used(bus, start_service, typed_inbox, wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until)
+    rig.fly(0.5, attitude=False, sync=False)
+    svc = rig.svc
+    wait_until(lambda: svc.counters["imu_without_attitude"] == int(0.5 * IMU_HZ) + 1)
+    assert len(rig.estimates) == 0
+    assert not svc.core.initialised
+    assert svc.state is ServiceState.DEGRADED
+
+
+def test_multilateration_init_and_decimated_output(bus, start_service, typed_inbox,
+                                                   wait_until):
+    rig = Rig(bus, start_service, typed_inbox, wait_until, init_mode="multilateration",
+              ekf=LocalisationConfig(min_init_ranges=3),
+              initial_pos_w_m=(3.0, 0.0, 1.0), output_rate_hz=100.0)
+    rig.fly(3.0)
+    svc = rig.svc
+    assert svc.counters["initialisations"] == 1
+    est = rig.estimates.wait_for(lambda items: items and items[-1].t_ns >= 2_900_000_000)
+    span_s = (est[-1].t_ns - est[0].t_ns) * 1e-9
+    assert (len(est) - 1) / span_s == pytest.approx(100.0, rel=0.05)
+    err = [np.linalg.norm(np.asarray(e.pos_w_m) - rig.truth[e.t_ns]) for e in est
+           if e.t_ns >= 2_000_000_000]
+    assert max(err) < 0.5
