@@ -38,6 +38,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from messages import rotation as _rot
+
 GRAVITY_MPS2 = 9.80665
 """Standard gravity [m/s^2]."""
 
@@ -52,91 +54,14 @@ RPM_TO_RADPS = 2.0 * math.pi / 60.0
 # --------------------------------------------------------------------------------------------
 
 
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    """Unit quaternion of ``q`` (x, y, z, w); identity for a zero quaternion."""
-    n = math.sqrt(float(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]))
-    if n < 1e-12:
-        return np.array([0.0, 0.0, 0.0, 1.0])
-    return np.asarray(q, dtype=float) / n
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of two (x, y, z, w) quaternions."""
-    ax, ay, az, aw = float(a[0]), float(a[1]), float(a[2]), float(a[3])
-    bx, by, bz, bw = float(b[0]), float(b[1]), float(b[2]), float(b[3])
-    return np.array(
-        [
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz,
-        ]
-    )
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    """Conjugate (= inverse for a unit quaternion)."""
-    return np.array([-q[0], -q[1], -q[2], q[3]], dtype=float)
-
-
-def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
-    """3x3 rotation matrix of the unit quaternion ``q`` (x, y, z, w): ``v_w = R @ v_b``."""
-    x, y, z, w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    return np.array(
-        [
-            [1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)],
-            [2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)],
-            [2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)],
-        ]
-    )
-
-
-def rotmat_to_quat(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w, with w >= 0) of a proper rotation matrix (Shepperd)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = [(m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s, 0.25 * s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-        q = [0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-        q = [(m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s]
-    else:
-        s = 2.0 * math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-        q = [(m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s]
-    out = quat_normalize(np.array(q))
-    return out if out[3] >= 0.0 else -out
-
-
-def quat_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
-    """Quaternion (x, y, z, w) of intrinsic Z-Y-X Euler angles [rad] (yaw, then pitch, then
-    roll), in whatever right-handed frame pair the angles are meant for."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return np.array(
-        [
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy,
-        ]
-    )
-
-
-def quat_to_euler(q: np.ndarray) -> tuple[float, float, float]:
-    """Z-Y-X Euler angles ``(roll, pitch, yaw)`` [rad] of the unit quaternion (x, y, z, w)."""
-    x, y, z, w = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+# one implementation for the stack: messages.rotation (re-exported here under these names)
+quat_normalize = _rot.quat_normalize
+quat_mul = _rot.quat_mul
+quat_conj = _rot.quat_conj
+quat_to_rotmat = _rot.quat_to_matrix
+rotmat_to_quat = _rot.matrix_to_quat
+quat_from_euler = _rot.quat_from_euler
+quat_to_euler = _rot.quat_to_euler
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:

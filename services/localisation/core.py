@@ -66,6 +66,7 @@ from filterpy.kalman import ExtendedKalmanFilter
 from numpy.typing import ArrayLike, NDArray
 
 from messages.common import EstimateHealth
+from messages.rotation import quat_to_matrix
 from messages.sensors import ImuSample, UwbRange, UwbRangeSet
 from messages.state import StateEstimate
 from services.localisation.multilateration import multilaterate
@@ -96,20 +97,8 @@ N_STATES = 9
 _P, _V, _B = slice(0, 3), slice(3, 6), slice(6, 9)
 
 
-def quat_to_rot(q_xyzw: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix ``R_wb (3, 3)`` of a quaternion ``(x, y, z, w)`` (normalised here)."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64).reshape(4)
-    n = math.sqrt(x * x + y * y + z * z + w * w)
-    if not n > 0.0:
-        raise ValueError("zero quaternion")
-    x, y, z, w = x / n, y / n, z / n, w / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+quat_to_rot = quat_to_matrix
+"""Rotation matrix ``R_wb (3, 3)`` of a quaternion ``(x, y, z, w)`` (normalised)."""
 
 
 # ------------------------------------------------------------------------------ models

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 
 from messages.common import EstimateHealth, ServiceState
 from messages.control import AttitudeState
+from messages.rotation import quat_mul, yaw_of_quat
 from messages.sensors import ImuSample, UwbRangeSet
 from messages.topics import FCU_ATTITUDE, IMU, STATE_ESTIMATE, UWB_RANGES
 from services.localisation.core import LocalisationConfig, LocalisationCore, LocalisationStats
@@ -109,20 +110,6 @@ class LocalisationNodeConfig:
             raise ValueError("anchors: duplicate anchor id")
 
 
-def _quat_mul(a: tuple[float, ...], b: tuple[float, ...]) -> tuple[float, float, float, float]:
-    """Hamilton product ``a b`` of (x, y, z, w) quaternions."""
-    ax, ay, az, aw = a
-    bx, by, bz, bw = b
-    return (aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-            aw * bw - ax * bx - ay * by - az * bz)
-
-
-def _yaw_of(q: tuple[float, ...]) -> float:
-    x, y, z, w = q
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-
 
 class LocalisationNode(Service[LocalisationNodeConfig]):
     """UWB/IMU EKF fed from the bus (see the module docstring)."""
@@ -150,7 +137,9 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
     # ------------------------------------------------------------------ inputs
 
     def _q_world(self, q_fcu: tuple[float, ...]) -> tuple[float, ...]:
-        return q_fcu if self._yaw_offset is None else _quat_mul(self._yaw_offset, q_fcu)
+        if self._yaw_offset is None:
+            return q_fcu
+        return tuple(float(v) for v in quat_mul(self._yaw_offset, q_fcu))
 
     def _on_attitude(self, msg: AttitudeState) -> None:
         self._attitude = msg
@@ -172,7 +161,7 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
         cfg = self.config
         if not cfg.align_fcu_yaw or self._attitude is None:
             return
-        d = cfg.initial_yaw_rad - _yaw_of(self._attitude.q_wb)
+        d = cfg.initial_yaw_rad - yaw_of_quat(self._attitude.q_wb)
         self._yaw_offset = (0.0, 0.0, math.sin(0.5 * d), math.cos(0.5 * d))
         self.core.set_attitude(self._q_world(self._attitude.q_wb))
 

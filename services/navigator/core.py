@@ -109,6 +109,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from messages.navigation import GraphEdge, GraphNode, NavGraph, Waypoint
+from messages.rotation import quat_to_matrix
 
 __all__ = [
     "CentringMode",
@@ -311,22 +312,6 @@ class NavOutput:
 
 
 # ------------------------------------------------------------------------------ math helpers
-
-
-def quat_to_matrix(q_xyzw: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix ``(3, 3)`` of a quaternion ``(x, y, z, w)`` (normalised here)."""
-    q = np.asarray(q_xyzw, dtype=np.float64)
-    n = float(np.linalg.norm(q))
-    if not n > 0 or not math.isfinite(n):
-        raise ValueError(f"invalid quaternion {q_xyzw}")
-    x, y, z, w = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def yaw_of(r_wb: NDArray[np.float64]) -> float:

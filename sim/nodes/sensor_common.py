@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from messages.rotation import quat_mul
 from messages.sim import SimTruth
 from sim.sensors.lidar import quat_to_matrix
 
@@ -34,18 +35,6 @@ __all__ = ["Crossing", "SampleGrid", "mount_pose", "quat_mul", "sample_rng"]
 def sample_rng(seed: int, salt: int, k: int) -> np.random.Generator:
     """The noise generator of sample ``k`` of a sensor (``salt`` tells sensors apart)."""
     return np.random.default_rng([int(seed) & 0xFFFFFFFF, salt, max(int(k), 0)])
-
-
-def quat_mul(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
-    """Hamilton product ``a * b`` of quaternions ``(x, y, z, w)``."""
-    ax, ay, az, aw = np.asarray(a, dtype=np.float64)
-    bx, by, bz, bw = np.asarray(b, dtype=np.float64)
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
 
 
 def mount_pose(truth: SimTruth, mount_position_b_m: ArrayLike,

@@ -26,8 +26,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from messages.rotation import quat_to_matrix
 from messages.sensors import ImuSample
-from sim.sensors.lidar import quat_to_matrix
 
 __all__ = [
     "GRAVITY_MPS2",
@@ -123,17 +123,7 @@ class ImuReading:
 
 def quats_to_matrices(q_xyzw: ArrayLike) -> NDArray[np.float64]:
     """Rotation matrices ``(N, 3, 3)`` of quaternions ``(N, 4)`` (x, y, z, w), normalised."""
-    q = np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4)
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
-    x, y, z, w = q.T
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
-            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
-            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        axis=1,
-    )
+    return quat_to_matrix(np.asarray(q_xyzw, dtype=np.float64).reshape(-1, 4))
 
 
 def specific_force_b(

@@ -32,6 +32,8 @@ import numpy as np
 import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
+from messages.rotation import quat_to_matrix
+
 MAX_RAYS_PER_BATCH = p.MAX_RAY_INTERSECTION_BATCH_SIZE - 1
 """Largest ``rayTestBatch`` that PyBullet 3.2.7 answers completely (16383)."""
 
@@ -146,18 +148,6 @@ def beam_directions(config: LidarConfig) -> NDArray[np.float64]:
     el, az = np.meshgrid(config.elevations_rad(), config.azimuths_rad(), indexing="ij")
     d = np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=-1)
     return np.ascontiguousarray(d.reshape(-1, 3))
-
-
-def quat_to_matrix(q_xyzw: ArrayLike) -> NDArray[np.float64]:
-    """Rotation matrix ``(3, 3)`` of a quaternion ``(x, y, z, w)`` (normalised here)."""
-    x, y, z, w = np.asarray(q_xyzw, dtype=np.float64) / np.linalg.norm(q_xyzw)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 def chunk_bounds(n: int, max_batch: int = MAX_RAYS_PER_BATCH) -> list[tuple[int, int]]:

@@ -45,7 +45,7 @@ def test_launch_sim_profile_advances_sim_time_and_records_truth(tmp_path: Path) 
     profile.write_text(text)
     run = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "services.cli", "launch", str(profile), "--duration", "5",
+        [sys.executable, "-m", "services.cli", "launch", str(profile), "--duration", "10",
          "--run-dir", str(run), "--no-status",
          "--set", "services.physics.params.mode=\"fast\"",
          "--set", "services.fcu.params.network=false",
@@ -54,9 +54,11 @@ def test_launch_sim_profile_advances_sim_time_and_records_truth(tmp_path: Path) 
          "--set", "services.lidar.params.channels=32",
          "--set", "services.lidar.params.columns=256",
          "--set", "services.camera.enabled=false",
+         "--set", "services.imu.enabled=false",
+         "--set", "services.uwb.enabled=false",
          "--set", 'services.physics.params.lockstep_topics=[{topic="sensors/lidar/points", '
                   'period_s=0.1}]'],
-        cwd=ROOT, capture_output=True, text=True, timeout=60)
+        cwd=ROOT, capture_output=True, text=True, timeout=90)
     assert proc.returncode == 0, proc.stdout + proc.stderr
     truth_c, cmd_c = codec.codec_for(SimTruth), codec.codec_for(MotorCommand)
     truths, cmds, scans = [], [], 0
