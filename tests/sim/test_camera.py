@@ -311,3 +311,27 @@ def test_render_time_640x360(tunnel_client) -> None:
     dt = time.perf_counter() - t0
     print(f"\n640x360 (2x supersampled, 1280x720 rendered) frame: {dt * 1e3:.0f} ms")
     assert f.rgb.shape == (360, 640, 3) and dt < 10.0
+
+
+def _highpass(rgb: np.ndarray) -> np.ndarray:
+    g = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY).astype(np.float64)
+    g -= cv2.GaussianBlur(g, (0, 0), 3.0)
+    return (g - g.mean()) / (g.std() + 1e-9)
+
+
+def test_frames_one_texture_segment_apart_do_not_look_alike(tunnel_client) -> None:
+    """A texture repeating along the axis makes frames a tile apart identical and breaks SfM
+    (field notes); each 20 m segment has its own texture, so such frames differ."""
+    cid, _ = tunnel_client
+    cam = Camera(cid, CameraConfig(width=320, height=180, supersample=1).noiseless())
+    q = (0.0, 0.0, 0.0, 1.0)
+    seg = 20.0  # highway_tunnel's segment (texture tile) length
+
+    def frame(x: float) -> np.ndarray:
+        return _highpass(cam.render((x, 0.0, 3.5), q))
+
+    a, b, near = frame(30.0), frame(30.0 + seg), frame(30.05)
+    ncc_tile = float((a * b).mean())
+    ncc_near = float((a * near).mean())
+    assert ncc_near > 0.5, "sanity: 5 cm apart the frames are alike"
+    assert ncc_tile < 0.3, f"frames a tile apart correlate at {ncc_tile:.2f}"
