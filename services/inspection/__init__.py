@@ -1,0 +1,1 @@
+"""Inspection: Structure-from-Motion and dense reconstruction of tunnel imagery."""
