@@ -56,6 +56,9 @@ LIDAR_SCAN = Topic("sensors/lidar/points", LidarScan)
 CAMERA_IMAGE = Topic("sensors/camera/front/image", CameraImage)
 CAMERA_CALIBRATION = Topic("sensors/camera/front/calibration", CameraCalibration)
 UWB_RANGES = Topic("sensors/uwb/ranges", UwbRangeSet)
+CAMERA_POSE = Topic("sensors/camera/front/pose", PoseStamped)
+"""Pose of the camera's optical frame (x right, y down, z forward) in the world at each
+frame's exposure time (same ``t_ns`` as the image); published by ``camera_recorder``."""
 
 STATE_ESTIMATE = Topic("state/estimate", StateEstimate)
 STATE_POSE = Topic("state/pose", PoseStamped)

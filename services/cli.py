@@ -110,6 +110,14 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
     "world": ("export a simulated world's ground truth (mesh, design profiles, centreline)",
               lambda p: importlib.import_module("services.sim_cli").add_world_args(p),
               "services.sim_cli:world"),
+    "images": ("list a run's camera frames and poses; --export writes them as files + CSV/JSON",
+               lambda p: importlib.import_module("services.inspection.commands")
+               .add_images_args(p),
+               "services.inspection.commands:images"),
+    "reconstruct": ("selection -> SfM -> dense -> cross-sections -> report for a run",
+                    lambda p: importlib.import_module("services.inspection.commands")
+                    .add_reconstruct_args(p),
+                    "services.inspection.commands:reconstruct"),
     "demo": ("run the main job on the embedded defaults (what `make demo` runs)",
              lambda p: importlib.import_module("services.demo").add_args(p),
              "services.demo:demo"),

@@ -11,6 +11,7 @@ from typing import Any
 
 KINDS: dict[str, str] = {
     "recorder": "services.recorder.node:Recorder",
+    "camera_recorder": "services.camera_recorder.node:CameraRecorder",
     "talker": "services.diagnostics.node:Talker",
     "listener": "services.diagnostics.node:Listener",
     "sim.physics": "sim.nodes.physics:PhysicsNode",

@@ -1,0 +1,820 @@
+"""The inspection pipeline behind ``adit images`` and ``adit reconstruct``: run in, report out.
+
+Pure orchestration over the existing pieces (no bus, no clock): it reads a run, picks the images
+(:mod:`~services.inspection.selection`), runs SfM (:mod:`~services.inspection.reconstruct`), the
+CPU dense surface (:mod:`~services.inspection.dense`), the cross-sections
+(:mod:`~services.inspection.sections`) and, in simulation, the ground-truth comparison
+(:mod:`~services.inspection.groundtruth`), and hands one report dictionary (plus the arrays the
+figures need) to :mod:`services.inspection.report`.
+
+Loading a run (:func:`load_run`)
+    A run folder (``*.mcap`` + ``config.json``) or one ``.mcap`` file. Topics are matched by their
+    default names under any vehicle (``adit/<vehicle>/sensors/camera/front/image``, ...). The
+    configuration is the folder's ``config.json`` or else the recording's ``adit.config``
+    metadata; the world (sim) is ``services.<sim.physics service>.params.world``.
+    Camera poses, in this order of preference (the source is named in the report):
+
+    1. ``camera_pose``: the :data:`~messages.topics.CAMERA_POSE` messages of the camera recorder
+       (optical-frame pose at exposure, matched to the frame by stamp, within 1 ms);
+    2. ``state_estimate``: :data:`~messages.topics.STATE_ESTIMATE` interpolated at each frame's
+       stamp (slerp) through the camera mount of the config (``camera_recorder`` or ``sim.camera``
+       params; default ``(0.15, 0, 0)``);
+    3. ``sim_truth``: the simulator's :data:`~messages.topics.SIM_TRUTH`, **evaluation-only**:
+       used only when the run has neither, and flagged in the report (the priors are then exact).
+
+    A missing, empty or unreadable run raises :class:`RunError` with a one-line reason.
+
+Tie points vs pair distance (the paper's Fig. 23)
+    From the COLMAP database: for every matched image pair, *validated* tie points are the
+    geometrically verified inlier matches (two-view geometry), *invalidated* ones the raw
+    descriptor matches that verification rejected; pairs are binned by the distance between
+    their camera (prior) centres.
+
+Confidence of the surface (after the paper's Table 2)
+    Per sparse tie point, from its track length ``n`` (images that see it), its largest
+    triangulation angle ``a`` between two observing rays and its mean reprojection error ``e``:
+
+    ============  =========================================
+    very high     ``n >= 6`` and ``a >= 5 deg`` and ``e <= 0.5 px``
+    high          ``n >= 4`` and ``a >= 3 deg`` and ``e <= 1.0 px``
+    moderate      ``n >= 3`` and ``a >= 1.5 deg`` and ``e <= 2.0 px``
+    low           everything else (two-view points, grazing rays, large errors)
+    ============  =========================================
+
+    Each point's ground sampling distance is ``GSD = Z * pixel pitch / focal = Z / f_px`` [m/px]
+    with ``Z`` its smallest optical depth among the observing images; the report gives the
+    median GSD per class. The classes describe the **sparse** surface (the dense cloud has no
+    tracks).
+
+Cross-sections: on the **dense** cloud (photogrammetric surface) at stations every
+``station_spacing`` m; stations whose measured coverage of the design perimeter is below
+``min_section_coverage`` are listed but left out of the median |area error| (their area would be
+mostly the design's). The LiDAR figure is computed the same way from the run's scans placed with
+the body poses (estimate, else truth) when the run has scans, else "n/a".
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from tqdm.auto import tqdm
+
+from messages import codec
+from messages.rotation import quat_to_matrix
+from messages.sensors import CameraCalibration, CameraImage, LidarScan
+from messages.sim import SimTruth
+from messages.state import PoseStamped, StateEstimate
+from messages.topics import (
+    CAMERA_CALIBRATION,
+    CAMERA_IMAGE,
+    CAMERA_POSE,
+    LIDAR_SCAN,
+    SIM_TRUTH,
+    STATE_ESTIMATE,
+)
+from services.camera_recorder.core import PoseBuffer, camera_pose
+from services.inspection.reconstruct import ReconstructionError
+from sim.sensors.camera import Intrinsics
+
+__all__ = [
+    "Frame",
+    "PipelineOptions",
+    "RunData",
+    "RunError",
+    "confidence_classes",
+    "export_images",
+    "load_run",
+    "run_pipeline",
+    "tie_points_vs_distance",
+]
+
+CONFIDENCE_CLASSES = ("low", "moderate", "high", "very high")
+DEFAULT_CAMERA_MOUNT = ((0.15, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+DEFAULT_LIDAR_MOUNT = ((0.0, 0.0, 0.1), (0.0, 0.0, 0.0, 1.0))
+POSE_MATCH_TOL_NS = 1_000_000
+
+
+class RunError(Exception):
+    """The run cannot be used (missing, empty, corrupt); the message says why in one line."""
+
+
+@dataclass
+class Frame:
+    """One recorded camera frame: exposure stamp, compressed bytes, format (``jpeg``/``png``),
+    and its camera pose (optical frame in the world) or ``None``."""
+
+    t_ns: int
+    data: bytes
+    fmt: str
+    position_w_m: NDArray[np.float64] | None = None
+    q_w_opt: NDArray[np.float64] | None = None
+
+    @property
+    def name(self) -> str:
+        return f"frame_{self.t_ns:019d}.{'jpg' if self.fmt in ('jpeg', 'jpg') else self.fmt}"
+
+
+@dataclass
+class RunData:
+    """What :func:`load_run` read. ``pose_source``: ``camera_pose``, ``state_estimate``,
+    ``sim_truth`` or ``none``; ``world``: the :class:`~sim.worlds.spec.WorldSpec` or ``None``;
+    ``body_poses``: ``(t_ns, position, q_wb)`` of the estimate (else the truth) for the LiDAR;
+    ``skipped``: notes on unreadable parts of the recording."""
+
+    path: Path
+    files: list[Path]
+    config: dict | None
+    world: Any
+    frames: list[Frame]
+    intrinsics: Intrinsics | None
+    pose_source: str
+    body_source: str
+    body_poses: list[tuple[int, NDArray[np.float64], NDArray[np.float64]]]
+    lidar: list[LidarScan]
+    lidar_mount: tuple[tuple[float, ...], tuple[float, ...]]
+    camera_mount: tuple[tuple[float, ...], tuple[float, ...]]
+    skipped: list[str] = field(default_factory=list)
+    decode_errors: int = 0
+
+    @property
+    def posed_frames(self) -> list[Frame]:
+        return [f for f in self.frames if f.position_w_m is not None]
+
+    @property
+    def path_length_m(self) -> float:
+        c = np.array([f.position_w_m for f in self.posed_frames]).reshape(-1, 3)
+        return float(np.linalg.norm(np.diff(c, axis=0), axis=1).sum()) if len(c) > 1 else 0.0
+
+    def summary(self) -> dict:
+        posed = self.posed_frames
+        dur = (self.frames[-1].t_ns - self.frames[0].t_ns) / 1e9 if len(self.frames) > 1 else 0.0
+        length = self.path_length_m
+        return {
+            "run": str(self.path),
+            "images_total": len(self.frames),
+            "images_with_pose": len(posed),
+            "duration_s": round(dur, 3),
+            "rate_hz": round((len(self.frames) - 1) / dur, 3) if dur > 0 else None,
+            "path_length_m": round(length, 3),
+            "images_per_100m": round(100.0 * len(posed) / length, 2) if length > 0 else None,
+            "pose_source": self.pose_source,
+            "pose_source_is_ground_truth": self.pose_source == "sim_truth",
+            "intrinsics": dataclasses.asdict(self.intrinsics) if self.intrinsics else None,
+            "world": _world_dict(self.world),
+            "lidar_scans": len(self.lidar),
+            "skipped": self.skipped,
+        }
+
+
+def _world_dict(spec: Any) -> dict | None:
+    if spec is None:
+        return None
+    d = dataclasses.asdict(spec)
+    d["kind"] = str(spec.kind.value)
+    return d
+
+
+# ------------------------------------------------------------------------------ loading
+
+
+def _topic_of(key: str) -> str:
+    """``adit/<vehicle>/<name>`` -> ``<name>``."""
+    parts = key.split("/", 2)
+    return parts[2] if len(parts) == 3 and parts[0] == "adit" else key
+
+
+def _services(config: dict | None) -> dict[str, dict]:
+    if not isinstance(config, dict):
+        return {}
+    s = config.get("services")
+    return s if isinstance(s, dict) else {}
+
+
+def world_spec_from_config(config: dict | None) -> Any:
+    """The run's :class:`~sim.worlds.spec.WorldSpec` (the ``sim.physics`` service's, else any
+    service's ``params.world``), or ``None``."""
+    from sim.worlds.spec import WorldKind, WorldSpec
+
+    services = _services(config)
+    ordered = sorted(services.values(), key=lambda s: s.get("kind") != "sim.physics")
+    for svc in ordered:
+        world = (svc.get("params") or {}).get("world") if isinstance(svc, dict) else None
+        if isinstance(world, dict):
+            names = {f.name for f in dataclasses.fields(WorldSpec)}
+            kw = {k: v for k, v in world.items() if k in names}
+            kw["kind"] = WorldKind(str(kw.get("kind", "highway")))
+            try:
+                return WorldSpec(**kw)
+            except (TypeError, ValueError) as exc:
+                raise RunError(f"world spec in the run's config is invalid: {exc}") from None
+    return None
+
+
+def _mount(config: dict | None, kinds: tuple[str, ...], default):
+    for svc in _services(config).values():
+        if isinstance(svc, dict) and svc.get("kind") in kinds:
+            p = svc.get("params") or {}
+            if "mount_position_b_m" in p or "mount_quat_b_xyzw" in p:
+                return (tuple(float(v) for v in p.get("mount_position_b_m", default[0])),
+                        tuple(float(v) for v in p.get("mount_quat_b_xyzw", default[1])))
+    return default
+
+
+def _read_config(path: Path, metadata: dict) -> dict | None:
+    folder = path if path.is_dir() else path.parent
+    cfg_file = folder / "config.json"
+    if cfg_file.is_file():
+        try:
+            return json.loads(cfg_file.read_text())
+        except (OSError, ValueError) as exc:
+            raise RunError(f"{cfg_file} is not valid JSON: {exc}") from None
+    meta = metadata.get("adit.config") or {}
+    if "json" in meta:
+        try:
+            return json.loads(meta["json"])
+        except ValueError:
+            return None
+    return None
+
+
+def load_run(path: str | Path, *, progress: bool = False) -> RunData:
+    """Read a run folder or ``.mcap`` (see the module docstring); raises :class:`RunError`."""
+    from services.recorder.reader import RecordingError, open_recording, recording_files
+
+    p = Path(path)
+    if not p.exists():
+        raise RunError(f"run {p} does not exist")
+    if p.is_dir() and not sorted(p.glob("*.mcap")):
+        raise RunError(f"run folder {p} has no recording (no .mcap file)")
+    try:
+        files = recording_files(p)
+        rec = open_recording(p)
+    except RecordingError as exc:
+        raise RunError(f"run {p}: {exc}") from None
+    except (OSError, ValueError) as exc:
+        raise RunError(f"run {p}: cannot read the recording ({exc})") from None
+    wanted = {CAMERA_IMAGE.name: CameraImage, CAMERA_CALIBRATION.name: CameraCalibration,
+              CAMERA_POSE.name: PoseStamped, STATE_ESTIMATE.name: StateEstimate,
+              SIM_TRUTH.name: SimTruth, LIDAR_SCAN.name: LidarScan}
+    got: dict[str, list] = {k: [] for k in wanted}
+    errors = 0
+    with rec:
+        metadata = dict(rec.metadata)
+        skipped = [str(s) for s in rec.skipped]
+        total = rec.message_count
+        try:
+            for m in tqdm(rec.messages(), total=total or None, desc="reading run", unit="msg",
+                          disable=not progress, leave=False):
+                name = _topic_of(m.key)
+                t = wanted.get(name)
+                if t is None:
+                    continue
+                try:
+                    got[name].append(codec.decode(t, m.payload))
+                except Exception:  # noqa: BLE001 - a bad sample is counted, not fatal
+                    errors += 1
+        except Exception as exc:  # noqa: BLE001 - the reader should not raise; be safe
+            raise RunError(f"run {p}: the recording is corrupt ({type(exc).__name__}: {exc})") \
+                from None
+        skipped += [str(s) for s in rec.skipped if str(s) not in skipped]
+    images: list[CameraImage] = got[CAMERA_IMAGE.name]
+    if not images:
+        extra = f" ({len(skipped)} unreadable part(s): {skipped[0]})" if skipped else ""
+        raise RunError(f"no camera frames in {p}{extra}")
+    config = _read_config(p, metadata)
+    world = world_spec_from_config(config)
+    cam_mount = _mount(config, ("camera_recorder", "sim.camera"), DEFAULT_CAMERA_MOUNT)
+    lidar_mount = _mount(config, ("sim.lidar",), DEFAULT_LIDAR_MOUNT)
+    by_t: dict[int, CameraImage] = {}
+    for im in images:
+        by_t[im.t_ns] = im  # a duplicate stamp keeps the last
+    frames = [Frame(t, im.data, str(getattr(im.format, "value", im.format)).lower())
+              for t, im in sorted(by_t.items())]
+    calibs: list[CameraCalibration] = got[CAMERA_CALIBRATION.name]
+    intr = None
+    if calibs:
+        c = calibs[-1]
+        intr = Intrinsics(c.width_px, c.height_px, c.fx_px, c.fy_px, c.cx_px, c.cy_px)
+    # camera poses
+    est: list[StateEstimate] = got[STATE_ESTIMATE.name]
+    truth: list[SimTruth] = got[SIM_TRUTH.name]
+    cam_poses: list[PoseStamped] = got[CAMERA_POSE.name]
+    pose_source = "none"
+    if cam_poses:
+        pose_source = "camera_pose"
+        ts = np.array(sorted({q.t_ns for q in cam_poses}), dtype=np.int64)
+        pmap = {q.t_ns: q for q in cam_poses}
+        for f in frames:
+            k = int(np.argmin(np.abs(ts - f.t_ns)))
+            if abs(int(ts[k]) - f.t_ns) <= POSE_MATCH_TOL_NS:
+                q = pmap[int(ts[k])]
+                f.position_w_m = np.asarray(q.pos_f_m, dtype=np.float64)
+                f.q_w_opt = np.asarray(q.q_fb, dtype=np.float64)
+    body_src, body = "none", []
+    if est:
+        body_src = "state_estimate"
+        body = [(e.t_ns, np.asarray(e.pos_w_m, float), np.asarray(e.q_wb, float)) for e in est]
+    elif truth:
+        body_src = "sim_truth"
+        body = [(e.t_ns, np.asarray(e.pos_w_m, float), np.asarray(e.q_wb, float)) for e in truth]
+    if pose_source == "none" and body:
+        pose_source = body_src
+        buf = _buffer(body)
+        for f in frames:
+            bp = buf.pose_at(f.t_ns)
+            if bp is not None:
+                f.position_w_m, f.q_w_opt = camera_pose(bp.position, bp.quat_xyzw, *cam_mount)
+    return RunData(p, files, config, world, frames, intr, pose_source, body_src, body,
+                   got[LIDAR_SCAN.name], lidar_mount, cam_mount, skipped, errors)
+
+
+def _buffer(body: list, max_gap_s: float = 0.5) -> PoseBuffer:
+    buf = PoseBuffer(max_len=max(2, len(body)), max_gap_s=max_gap_s)
+    for t, pos, q in body:
+        buf.add(t, pos, q)
+    return buf
+
+
+# ------------------------------------------------------------------------------ export
+
+
+def export_images(run: RunData, out_dir: str | Path, *, progress: bool = False) -> dict[str, Path]:
+    """Write every frame as a file plus ``poses.csv`` and ``poses.json`` (stamp, file, camera
+    position [m], quaternion ``q_w_opt`` (x, y, z, w) of the optical frame, intrinsics)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    k = run.intrinsics
+    kd = dataclasses.asdict(k) if k is not None else None
+    rows = []
+    for f in tqdm(run.frames, desc="export", unit="img", disable=not progress, leave=False):
+        (out / f.name).write_bytes(f.data)
+        rows.append({
+            "t_ns": f.t_ns,
+            "file": f.name,
+            "position": None if f.position_w_m is None else [float(v) for v in f.position_w_m],
+            "quaternion": None if f.q_w_opt is None else [float(v) for v in f.q_w_opt],
+            "intrinsics": kd,
+        })
+    csv_path = out / "poses.csv"
+    with csv_path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_ns", "file", "x_m", "y_m", "z_m", "qx", "qy", "qz", "qw",
+                    "width", "height", "fx", "fy", "cx", "cy"])
+        for r in rows:
+            pos = r["position"] or [""] * 3
+            q = r["quaternion"] or [""] * 4
+            intr = [kd[n] for n in ("width", "height", "fx", "fy", "cx", "cy")] if kd else [""] * 6
+            w.writerow([r["t_ns"], r["file"], *pos, *q, *intr])
+    json_path = out / "poses.json"
+    json_path.write_text(json.dumps({
+        "pose_source": run.pose_source,
+        "pose_source_is_ground_truth": run.pose_source == "sim_truth",
+        "frame": "camera optical frame (x right, y down, z forward) in the world; "
+                 "quaternion (x, y, z, w) optical -> world; intrinsics OpenCV convention",
+        "intrinsics": kd,
+        "images": rows,
+    }, indent=1) + "\n")
+    return {"dir": out, "csv": csv_path, "json": json_path}
+
+
+# ------------------------------------------------------------------------------ analysis helpers
+
+
+def tie_points_vs_distance(database_path: str | Path, centres: dict[str, NDArray],
+                           n_bins: int = 8) -> dict:
+    """Validated (verified inliers) vs invalidated (raw matches rejected by verification) tie
+    points per image pair, binned by the distance between the pair's camera centres."""
+    import pycolmap
+
+    with pycolmap.Database.open(str(database_path)) as db:
+        names = {im.image_id: im.name for im in db.read_all_images()}
+        pair_ids, matches = db.read_all_matches()
+        raw = {int(pid): len(m) for pid, m in zip(pair_ids, matches, strict=True)}
+        tv_ids, tvgs = db.read_two_view_geometries()
+        inl = {int(pid): len(g.inlier_matches) for pid, g in zip(tv_ids, tvgs, strict=True)}
+    pairs = []
+    for pid, n_raw in raw.items():
+        a, b = pycolmap.pair_id_to_image_pair(pid)
+        na, nb = names.get(a), names.get(b)
+        if na not in centres or nb not in centres:
+            continue
+        d = float(np.linalg.norm(np.asarray(centres[na]) - np.asarray(centres[nb])))
+        v = min(inl.get(pid, 0), n_raw)
+        pairs.append((d, v, n_raw - v))
+    if not pairs:
+        return {"pairs": [], "bins": []}
+    arr = np.array(pairs)
+    edges = np.histogram_bin_edges(arr[:, 0], bins=min(n_bins, max(1, len(arr))))
+    idx = np.clip(np.digitize(arr[:, 0], edges) - 1, 0, len(edges) - 2)
+    bins = []
+    for k in range(len(edges) - 1):
+        sel = arr[idx == k]
+        if len(sel) == 0:
+            continue
+        bins.append({"distance_lo_m": round(float(edges[k]), 3),
+                     "distance_hi_m": round(float(edges[k + 1]), 3),
+                     "n_pairs": len(sel),
+                     "validated": int(sel[:, 1].sum()), "invalidated": int(sel[:, 2].sum()),
+                     "validated_fraction": round(float(sel[:, 1].sum() / max(1, sel[:, 1:].sum())),
+                                                 4)})
+    return {"pairs": [[round(d, 3), int(v), int(i)] for d, v, i in pairs], "bins": bins}
+
+
+def confidence_classes(rec, f_px: float) -> dict:
+    """Per sparse point confidence class and GSD (rule in the module docstring)."""
+    centres, axes = {}, {}
+    for iid in rec.reg_image_ids():
+        img = rec.image(iid)
+        cfw = img.cam_from_world
+        pose = cfw() if callable(cfw) else cfw
+        r = np.asarray(pose.rotation.matrix())
+        centres[iid] = np.asarray(img.projection_center(), dtype=np.float64)
+        axes[iid] = r[2]  # optical z axis in the world
+    n_track, angle, err, gsd = [], [], [], []
+    for p3 in rec.points3D.values():
+        ids = [el.image_id for el in p3.track.elements if el.image_id in centres]
+        if not ids:
+            continue
+        x = np.asarray(p3.xyz, dtype=np.float64)
+        rays = np.array([x - centres[i] for i in ids])
+        depth = np.array([float(rays[k] @ axes[i]) for k, i in enumerate(ids)])
+        u = rays / np.linalg.norm(rays, axis=1, keepdims=True)
+        cosm = np.clip(u @ u.T, -1.0, 1.0)
+        a = float(np.degrees(np.arccos(cosm.min()))) if len(ids) > 1 else 0.0
+        n_track.append(len(ids))
+        angle.append(a)
+        err.append(float(p3.error))
+        gsd.append(float(depth[depth > 0].min() / f_px) if np.any(depth > 0) else np.nan)
+    n = np.asarray(n_track)
+    a = np.asarray(angle)
+    e = np.asarray(err)
+    g = np.asarray(gsd)
+    cls = np.zeros(len(n), dtype=np.int64)
+    cls[(n >= 3) & (a >= 1.5) & (e <= 2.0)] = 1
+    cls[(n >= 4) & (a >= 3.0) & (e <= 1.0)] = 2
+    cls[(n >= 6) & (a >= 5.0) & (e <= 0.5)] = 3
+    out = {"rule": "very high: track>=6, angle>=5 deg, err<=0.5 px; high: >=4, >=3 deg, "
+                   "<=1 px; moderate: >=3, >=1.5 deg, <=2 px; low: the rest. "
+                   "GSD = depth / focal_px (sparse tie points)",
+           "surface": "sparse", "n_points": len(n), "classes": {}}
+    for k, name in enumerate(CONFIDENCE_CLASSES):
+        m = cls == k
+        gm = g[m & np.isfinite(g)]
+        out["classes"][name] = {
+            "count": int(m.sum()),
+            "fraction": round(float(m.mean()), 4) if len(n) else 0.0,
+            "gsd_median_mm": round(float(np.median(gm)) * 1e3, 3) if len(gm) else None,
+        }
+    out["_arrays"] = {"class": cls, "gsd": g, "track": n, "angle": a, "error": e}
+    return out
+
+
+def centring(points: NDArray, world_tunnel) -> dict:
+    """Station and lateral / vertical offset of camera centres from the tunnel centreline
+    (or, without a world, from the fitted line through them)."""
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if world_tunnel is not None:
+        s, yz = world_tunnel.centreline.world_to_section(pts)
+        return {"station_m": s, "lateral_m": yz[:, 0], "height_m": yz[:, 1], "ref": "centreline"}
+    from services.inspection.reconstruct import fit_line
+
+    c, d = fit_line(pts)
+    rel = pts - c
+    s = rel @ d
+    off = rel - np.outer(s, d)
+    return {"station_m": s - s.min(), "lateral_m": np.linalg.norm(off, axis=1),
+            "height_m": pts[:, 2], "ref": "fitted line"}
+
+
+def lidar_world_cloud(run: RunData, voxel_m: float = 0.05) -> NDArray[np.float64]:
+    """LiDAR scans placed in the world with the body poses and the LiDAR mount."""
+    from services.inspection.dense import _voxel_fuse
+
+    if not run.lidar or not run.body_poses:
+        return np.zeros((0, 3))
+    buf = _buffer(run.body_poses)
+    r_bm = quat_to_matrix(run.lidar_mount[1])
+    t_bm = np.asarray(run.lidar_mount[0], dtype=np.float64)
+    out = []
+    for scan in run.lidar:
+        bp = buf.pose_at(scan.t_ns)
+        if bp is None:
+            continue
+        xyz = np.asarray(scan.xyzi[:, :3], dtype=np.float64)
+        xyz = xyz[np.all(np.isfinite(xyz), axis=1)]
+        r_wb = quat_to_matrix(bp.quat_xyzw)
+        out.append((xyz @ r_bm.T + t_bm) @ r_wb.T + bp.position)
+    if not out:
+        return np.zeros((0, 3))
+    pts = np.concatenate(out)
+    fused, _ = _voxel_fuse(pts, np.zeros((len(pts), 3), np.uint8), voxel_m)
+    return fused
+
+
+# ------------------------------------------------------------------------------ pipeline
+
+
+@dataclass
+class PipelineOptions:
+    """``threshold``: selection overlap; ``station_spacing`` [m]; ``max_images``: keep at most
+    this many selected images (a prefix of the selected chain, so the overlap guarantee holds;
+    ``None``: all); ``prior_sigma_m``: std of the position priors; ``min_section_coverage``:
+    stations below it are left out of the area-error median; ``dense_scale`` / ``dense_planes``:
+    dense matching image scale / depth planes; ``n_gt_samples``: ground-truth surface samples;
+    ``image_window``: pairs compared by the image-based fallback selection."""
+
+    threshold: float = 0.70
+    station_spacing: float = 5.0
+    max_images: int | None = None
+    prior_sigma_m: float = 0.1
+    min_section_coverage: float = 0.3
+    dense_scale: float = 0.5
+    dense_planes: int = 96
+    n_gt_samples: int = 100_000
+    image_window: int = 8
+    progress: bool = True
+    seed: int = 0
+
+
+class _Stages:
+    STAGES = ("selection", "sfm", "dense", "sections", "lidar", "groundtruth", "quality",
+              "report")
+
+    def __init__(self, progress: bool) -> None:
+        self.bar = tqdm(total=len(self.STAGES), desc="adit reconstruct", unit="step",
+                        disable=not progress)
+        self.timings: dict[str, float] = {}
+
+    @contextlib.contextmanager
+    def stage(self, name: str) -> Iterator[None]:
+        self.bar.set_postfix_str(name)
+        t0 = time.perf_counter()
+        try:
+            yield
+        except (ReconstructionError, RunError):
+            raise
+        except Exception as exc:
+            raise ReconstructionError(name, f"{type(exc).__name__}: {exc}") from exc
+        finally:
+            self.timings[name] = round(time.perf_counter() - t0, 3)
+        self.bar.update(1)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _select(run: RunData, frames: list[Frame], tunnel, opt: PipelineOptions):
+    from services.inspection.selection import (
+        CameraView,
+        image_overlap,
+        select_images,
+        select_images_from_views,
+    )
+
+    k = run.intrinsics
+    centres = np.array([f.position_w_m for f in frames])
+    if tunnel is not None:
+        views = [CameraView(f.position_w_m, quat_to_matrix(f.q_w_opt), k) for f in frames]
+        sel, _ = select_images_from_views(views, tunnel.mesh, opt.threshold)
+        return sel, "geometric (world mesh ray casting, pair overlap = min of directional)"
+    grey = [cv2.imdecode(np.frombuffer(f.data, np.uint8), cv2.IMREAD_GRAYSCALE) for f in frames]
+    n = len(frames)
+    m = np.zeros((n, n))
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + opt.image_window))]
+    for i, j in tqdm(pairs, desc="image overlap", unit="pair", disable=not opt.progress,
+                     leave=False):
+        m[i, j] = min(image_overlap(grey[i], grey[j]).overlap,
+                      image_overlap(grey[j], grey[i]).overlap)
+    return (select_images(m, threshold=opt.threshold, centres=centres),
+            "image-based fallback (ORB inlier ratio; no world mesh)")
+
+
+def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | None = None) -> dict:
+    """Selection -> SfM -> dense -> sections -> (LiDAR) -> (ground truth) -> quality -> report.
+    Writes everything under ``out_dir`` and returns the report dictionary. Raises
+    :class:`ReconstructionError` (``step: why``) or :class:`RunError`."""
+    from services.inspection import report as report_mod
+    from services.inspection.dense import DenseOptions, dense_cloud
+    from services.inspection.groundtruth import compare_to_mesh, sample_mesh_surface
+    from services.inspection.reconstruct import FrameInput, ReconstructOptions, reconstruct
+    from services.inspection.sections import measure_sections
+    from sim.worlds.spec import build_world
+
+    opt = options or PipelineOptions()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if run.intrinsics is None:
+        raise ReconstructionError("load", f"no camera calibration in {run.path}")
+    frames = run.posed_frames
+    if len(frames) < 2:
+        raise ReconstructionError(
+            "load", f"{len(frames)} of {len(run.frames)} frames have a pose "
+                    f"(pose source: {run.pose_source}); need at least 2")
+    k = run.intrinsics
+    tunnel = build_world(run.world) if run.world is not None else None
+    rep: dict[str, Any] = {"run": run.summary(), "surfaces": {}}
+    figs: dict[str, Any] = {}
+    st = _Stages(opt.progress)
+    try:
+        # -------------------------------------------------------------- selection
+        with st.stage("selection"):
+            sel, method = _select(run, frames, tunnel, opt)
+            idx = list(sel.indices)
+            if opt.max_images is not None and len(idx) > opt.max_images:
+                idx = idx[: max(2, opt.max_images)]
+            chosen = [frames[i] for i in idx]
+            succ = np.asarray(sel.successive_overlaps)[: max(0, len(idx) - 1)]
+            rep["selection"] = {**sel.summary(), "method": method,
+                                "count_used": len(chosen), "indices": idx}
+            rep["selection"]["successive_overlaps"] = [round(float(v), 4) for v in succ]
+        # -------------------------------------------------------------- SfM
+        with st.stage("sfm"):
+            img_dir = out / "work" / "selected"
+            img_dir.mkdir(parents=True, exist_ok=True)
+            inputs = []
+            for f in chosen:
+                (img_dir / f.name).write_bytes(f.data)
+                inputs.append(FrameInput(
+                    name=f.name, image=img_dir / f.name, position_w_m=f.position_w_m,
+                    position_cov_m2=np.eye(3) * opt.prior_sigma_m**2, quat_xyzw=f.q_w_opt,
+                    attitude_frame="optical", t_s=f.t_ns / 1e9))
+            res = reconstruct(inputs, k, out / "colmap",
+                              ReconstructOptions(prior_sigma_m=opt.prior_sigma_m,
+                                                 progress=opt.progress, random_seed=opt.seed))
+        # -------------------------------------------------------------- dense
+        with st.stage("dense"):
+            try:
+                dense = dense_cloud(res.reconstruction, res.image_dir, image_order=res.registered,
+                                    options=DenseOptions(scale=opt.dense_scale,
+                                                         n_planes=opt.dense_planes,
+                                                         progress=opt.progress),
+                                    ply_path=out / "dense.ply")
+            except ValueError as exc:
+                raise ReconstructionError("dense", str(exc)) from None
+            if len(dense.points) == 0:
+                raise ReconstructionError(
+                    "dense", "no dense point survived the filters (too little texture or "
+                             "parallax between the registered images)")
+        # -------------------------------------------------------------- sections
+        sections, design_area = [], None
+        with st.stage("sections"):
+            if tunnel is not None:
+                sections = measure_sections(dense.points, tunnel.centreline, tunnel,
+                                            spacing=opt.station_spacing)
+                if sections:
+                    design_area = float(np.median([m.design_area for m in sections]))
+                elif tunnel.profiles is not None:
+                    design_area = float(np.median(tunnel.profiles.areas))
+        # -------------------------------------------------------------- LiDAR
+        lidar_sections = []
+        with st.stage("lidar"):
+            lidar_pts = lidar_world_cloud(run) if tunnel is not None else np.zeros((0, 3))
+            if len(lidar_pts):
+                lidar_sections = measure_sections(lidar_pts, tunnel.centreline, tunnel,
+                                                  spacing=opt.station_spacing)
+        # -------------------------------------------------------------- ground truth
+        gt_dense = gt_sparse = None
+        with st.stage("groundtruth"):
+            if tunnel is not None:
+                s_d, _ = tunnel.centreline.world_to_section(dense.points)
+                lo, hi = np.percentile(s_d, [1, 99])
+                gt = sample_mesh_surface(tunnel.mesh, opt.n_gt_samples, seed=opt.seed)
+                s_g, _ = tunnel.centreline.world_to_section(gt)
+                gt = gt[(s_g >= lo) & (s_g <= hi)]
+                gt_dense = compare_to_mesh(dense.points, tunnel.mesh, gt_points=gt)
+                sparse_xyz = np.array([p.xyz for p in res.reconstruction.points3D.values()])
+                gt_sparse = compare_to_mesh(sparse_xyz, tunnel.mesh, gt_points=gt)
+                rep["groundtruth_stretch_m"] = [round(float(lo), 3), round(float(hi), 3)]
+        # -------------------------------------------------------------- quality
+        with st.stage("quality"):
+            centres = {f.name: f.position_w_m for f in chosen}
+            ties = tie_points_vs_distance(res.database_path, centres)
+            conf = confidence_classes(res.reconstruction, float(k.fx))
+            reg_c = np.array([res.per_image[n].centre_w_m for n in res.registered])
+            cent = centring(np.array([f.position_w_m for f in frames]), tunnel)
+            cent_sfm = centring(reg_c, tunnel)
+        # -------------------------------------------------------------- report
+        with st.stage("report"):
+            rep.update(_report_dict(run, sel, chosen, res, dense, sections, lidar_sections,
+                                    design_area, gt_dense, gt_sparse, ties, conf, cent, opt))
+            rep["timings_s"] = {**st.timings, "sfm_steps": res.timings_s}
+            figs = {"centring": cent, "centring_sfm": cent_sfm, "sections": sections,
+                    "lidar_sections": lidar_sections, "confidence": conf, "ties": ties,
+                    "per_image": res.per_image, "registered": res.registered,
+                    "dense_points": dense.points}
+            rep["files"] = report_mod.write_report(rep, figs, out)
+    finally:
+        st.close()
+    rep["timings_s"].update(st.timings)
+    report_mod.write_json(rep, out / "report.json")
+    return rep
+
+
+def _median(v) -> float | None:
+    a = np.asarray([x for x in v if x is not None and np.isfinite(x)], dtype=np.float64)
+    return float(np.median(a)) if len(a) else None
+
+
+def _r(v, n=4):
+    return None if v is None or not np.isfinite(v) else round(float(v), n)
+
+
+def _sections_block(sections, min_cov: float) -> tuple[list[dict], float | None]:
+    rows = []
+    for m in sections:
+        d = m.to_dict()
+        d["used_in_median"] = bool(np.isfinite(m.area) and m.coverage >= min_cov)
+        rows.append(d)
+    med = _median([abs(m.area_error_pct) for m in sections
+                   if np.isfinite(m.area) and m.coverage >= min_cov])
+    return rows, med
+
+
+def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_area,
+                 gt_dense, gt_sparse, ties, conf, cent, opt) -> dict:
+    rms = [s.rms_reprojection_px for s in res.per_image.values()]
+    rows, med = _sections_block(sections, opt.min_section_coverage)
+    lrows, lmed = _sections_block(lidar_sections, opt.min_section_coverage)
+    gtd = gt_dense.to_dict() if gt_dense is not None else None
+    gts = gt_sparse.to_dict() if gt_sparse is not None else None
+
+    def _gt(g, key, sub):
+        return None if g is None else g["cloud_to_mesh_m"].get(key) if sub is None else \
+            g["thresholds"].get(sub, {}).get(key)
+
+    length = sel.length_m
+    conf_out = {k: v for k, v in conf.items() if k != "_arrays"}
+    lat = np.asarray(cent["lateral_m"])
+    out = {
+        "images_total": len(run.frames),
+        "images_with_pose": len(run.posed_frames),
+        "pose_source": run.pose_source,
+        "pose_source_is_ground_truth": run.pose_source == "sim_truth",
+        "images_selected": len(chosen),
+        "selection_threshold": opt.threshold,
+        "images_per_100m": _r(100.0 * len(chosen) / length if length > 0 else np.nan, 3),
+        "overlap_min": _r(float(np.min(sel.successive_overlaps[: len(chosen) - 1]))
+                          if len(chosen) > 1 else np.nan),
+        "overlap_median": _r(float(np.median(sel.successive_overlaps[: len(chosen) - 1]))
+                             if len(chosen) > 1 else np.nan),
+        "registered_images": res.n_registered,
+        "points_sparse": res.n_points,
+        "points_dense": len(dense.points),
+        "reproj_rms_px_median": _r(float(np.nanmedian(rms)) if rms else np.nan),
+        "reproj_rms_px_all": _r(res.rms_reprojection_px),
+        "tie_points_per_image_median": _r(float(np.median(
+            [s.n_tie_points for s in res.per_image.values()])) if rms else np.nan, 1),
+        "centre_rms_to_prior_m": _r(res.centre_rms_to_prior_m),
+        "roll_fix_deg": _r(res.roll_fix_deg, 3),
+        "attitude_rms_deg": _r(res.attitude_rms_deg, 3),
+        "design_area_m2": _r(design_area),
+        "station_spacing_m": opt.station_spacing,
+        "stations": rows,
+        "area_error_pct_median": _r(med),
+        "area_error_pct_median_lidar": _r(lmed) if lidar_sections else "n/a",
+        "stations_lidar": lrows if lidar_sections else "n/a",
+        "c2m_median_m": _r(_gt(gtd, "median", None), 5),
+        "c2m_p95_m": _r(_gt(gtd, "p95", None), 5),
+        "fscore_2cm": _r(_gt(gtd, "fscore", "2cm")),
+        "fscore_5cm": _r(_gt(gtd, "fscore", "5cm")),
+        "fscore_10cm": _r(_gt(gtd, "fscore", "10cm")),
+        "groundtruth_dense": gtd,
+        "groundtruth_sparse": gts,
+        "per_image": [{"name": n, "rms_reprojection_px": _r(res.per_image[n].rms_reprojection_px),
+                       "n_tie_points": res.per_image[n].n_tie_points,
+                       "prior_error_m": _r(res.per_image[n].prior_error_m)}
+                      for n in res.registered],
+        "tie_points_vs_distance": ties["bins"],
+        "confidence": conf_out,
+        "centring": {"reference": cent["ref"],
+                     "lateral_abs_median_m": _r(float(np.median(np.abs(lat))) if len(lat)
+                                                else np.nan),
+                     "lateral_abs_max_m": _r(float(np.max(np.abs(lat))) if len(lat)
+                                             else np.nan)},
+        "surfaces": {
+            "sparse": "SfM tie points (COLMAP): registered_images, points_sparse, "
+                      "reproj_rms_px_*, tie points, confidence, groundtruth_sparse",
+            "dense": "CPU plane-sweep dense cloud: stations, area_error_pct_median, "
+                     "c2m_*, fscore_*, groundtruth_dense",
+            "lidar": "LiDAR scans placed with the body poses: *_lidar"
+                     + ("" if lidar_sections else " (n/a: no LiDAR scans in the run)"),
+            "poses": f"camera poses from {run.pose_source}"
+                     + (" (simulator ground truth, evaluation only)"
+                        if run.pose_source == "sim_truth" else ""),
+        },
+        "exports": {"colmap_model": str(res.model_dir), "sparse_ply": str(res.sparse_ply),
+                    "dense_ply": str(dense.ply) if dense.ply else None,
+                    "database": str(res.database_path)},
+    }
+    return out

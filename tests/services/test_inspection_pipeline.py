@@ -1,0 +1,170 @@
+"""``adit images`` / ``adit reconstruct`` end to end on a synthetic run.
+
+One module-scoped fixture renders 24 frames (640x360, the sim camera with its default mount
+(0.15, 0, 0), LED on, textures on) every 0.5 m along the centre line of a straight 60 m highway
+tunnel at 3.5 m height and writes them with :class:`~services.recorder.core.McapRecorder` as a
+run folder would hold them: ``CameraImage`` + ``CameraCalibration`` per frame, the camera
+recorder's ``PoseStamped`` optical-frame pose at exposure, and the resolved config (with the
+world spec) as ``adit.config`` metadata and ``config.json``. ``adit reconstruct`` runs once on it.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from messages import codec
+from messages.state import PoseStamped
+from messages.topics import CAMERA_CALIBRATION, CAMERA_IMAGE, CAMERA_POSE, IMU
+from services.camera_recorder.core import camera_pose
+from services.cli import main
+from services.inspection.report import REQUIRED_KEYS
+from services.recorder.core import McapRecorder
+from sim.pybullet_world import connect_direct, load_tunnel_into_pybullet
+from sim.sensors.camera import Camera, CameraConfig
+from sim.worlds.tunnel import highway_tunnel
+
+N_FRAMES = 24
+SPACING_M = 0.5
+X0_M = 5.0
+HEIGHT_M = 3.5
+T0_NS = 1_000_000_000
+MOUNT = (0.15, 0.0, 0.0)
+CONFIG = {
+    "profile": {"name": "synthetic"},
+    "services": {
+        "physics": {"kind": "sim.physics",
+                    "params": {"world": {"kind": "highway", "length_m": 60.0}}},
+        "camera": {"kind": "sim.camera",
+                   "params": {"mount_position_b_m": list(MOUNT),
+                              "mount_quat_b_xyzw": [0.0, 0.0, 0.0, 1.0]}},
+    },
+}
+
+
+def _write(rec: McapRecorder, name: str, msg, t_ns: int) -> None:
+    c = codec.codec_for(type(msg))
+    rec.write(f"adit/test/{name}", c.encode(msg), codec.zenoh_encoding(c), t_ns)
+
+
+@dataclass
+class SynthRun:
+    folder: Path
+    t_w_opt: np.ndarray
+    out: Path
+    rc: int
+    report: dict
+
+
+@pytest.fixture(scope="module")
+def synth(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SynthRun]:
+    folder = tmp_path_factory.mktemp("run")
+    cid = connect_direct()
+    try:
+        load_tunnel_into_pybullet(highway_tunnel(60.0), cid)
+        cfg = CameraConfig(width=640, height=360, supersample=1, mount_position_b_m=MOUNT)
+        cam = Camera(cid, cfg, seed=1)
+        q_wb = np.array([0.0, 0.0, 0.0, 1.0])
+        rec = McapRecorder(folder, "recording", config=CONFIG)
+        ts = []
+        for i in range(N_FRAMES):
+            t_ns = T0_NS + i * 100_000_000
+            body = np.array([X0_M + SPACING_M * i, 0.0, HEIGHT_M])
+            rgb = cam.render(body, q_wb)
+            t, q = camera_pose(body, q_wb, MOUNT)
+            ts.append(t)
+            _write(rec, CAMERA_IMAGE.name, cam.to_message(rgb, t_ns, "camera_front_optical"),
+                   t_ns)
+            _write(rec, CAMERA_CALIBRATION.name, cam.calibration(t_ns, "camera_front_optical"),
+                   t_ns)
+            _write(rec, CAMERA_POSE.name,
+                   PoseStamped(t_ns=t_ns, frame_id="world", pos_f_m=tuple(map(float, t)),
+                               q_fb=tuple(map(float, q))), t_ns + 1)
+        rec.finish()
+    finally:
+        p.disconnect(physicsClientId=cid)
+    (folder / "config.json").write_text(json.dumps(CONFIG))
+    out = folder / "recon"
+    rc = main(["reconstruct", str(folder), "--out", str(out), "--no-progress"])
+    report = json.loads((out / "report.json").read_text()) if rc == 0 else {}
+    yield SynthRun(folder, np.array(ts), out, rc, report)
+
+
+def test_images_export_writes_files_and_poses(synth: SynthRun, tmp_path: Path, capsys) -> None:
+    exp = tmp_path / "export"
+    assert main(["images", str(synth.folder), "--export", str(exp), "--no-progress"]) == 0
+    text = capsys.readouterr().out
+    assert f"{N_FRAMES} images" in text and "camera_pose" in text
+    jpgs = sorted(exp.glob("*.jpg"))
+    assert len(jpgs) == N_FRAMES
+    assert all(f.read_bytes()[:2] == b"\xff\xd8" for f in jpgs)
+    with (exp / "poses.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == N_FRAMES
+    assert [r["file"] for r in rows] == [f.name for f in jpgs]
+    pos = np.array([[float(r[k]) for k in ("x_m", "y_m", "z_m")] for r in rows])
+    np.testing.assert_allclose(pos, synth.t_w_opt, atol=1e-9)
+    assert int(rows[1]["t_ns"]) - int(rows[0]["t_ns"]) == 100_000_000
+    assert float(rows[0]["fx"]) > 0 and int(rows[0]["width"]) == 640
+    js = json.loads((exp / "poses.json").read_text())
+    assert js["pose_source"] == "camera_pose" and len(js["images"]) == N_FRAMES
+    assert js["images"][0]["intrinsics"]["height"] == 360
+    assert len(js["images"][0]["quaternion"]) == 4
+
+
+def test_reconstruct_end_to_end(synth: SynthRun) -> None:
+    assert synth.rc == 0
+    r = synth.report
+    for k in REQUIRED_KEYS:
+        assert k in r, k
+    assert r["images_total"] == N_FRAMES
+    assert 2 <= r["images_selected"] < N_FRAMES
+    assert r["overlap_min"] >= 0.7
+    assert r["registered_images"] == r["images_selected"]
+    assert r["points_sparse"] > 100
+    assert r["reproj_rms_px_median"] < 2.0
+    assert r["design_area_m2"] == pytest.approx(70.7, abs=1.0)
+    assert r["stations"] and {"station_m", "area_m2", "area_error_pct"} <= set(r["stations"][0])
+    assert r["area_error_pct_median"] is not None and r["area_error_pct_median"] < 15.0
+    assert r["area_error_pct_median_lidar"] == "n/a"
+    assert r["c2m_median_m"] is not None and r["c2m_median_m"] < 0.1
+    assert 0.0 <= r["fscore_5cm"] <= 1.0
+    assert r["pose_source"] == "camera_pose" and not r["pose_source_is_ground_truth"]
+    assert r["tie_points_vs_distance"]
+    assert sum(v["count"] for v in r["confidence"]["classes"].values()) == r["points_sparse"]
+    out = synth.out
+    for name in ("report.md", "report.html", "dense.ply", "colmap/sparse.ply"):
+        assert (out / name).is_file(), name
+    for fig in ("trajectory", "sections", "confidence", "tie_points"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 1000, fig
+    assert (out / "colmap" / "sparse" / "cameras.bin").is_file()
+    assert "figures/sections.png" in (out / "report.html").read_text()
+
+
+def test_empty_run_folder_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    assert main(["images", str(tmp_path)]) == 1
+    assert "has no recording" in capsys.readouterr().err
+    assert main(["reconstruct", str(tmp_path / "nope")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+
+
+def test_corrupt_recording_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    (tmp_path / "recording.mcap").write_bytes(b"this is not an mcap file at all")
+    assert main(["reconstruct", str(tmp_path), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("adit reconstruct: load:") and "Traceback" not in err
+
+
+def test_run_without_camera_frames_is_a_clear_error(tmp_path: Path, capsys) -> None:
+    rec = McapRecorder(tmp_path, "recording", config=CONFIG)
+    rec.write(f"adit/test/{IMU.name}", b"{}", "application/json;adit.ImuSample", T0_NS)
+    rec.finish()
+    assert main(["images", str(tmp_path)]) == 1
+    assert "no camera frames in" in capsys.readouterr().err
