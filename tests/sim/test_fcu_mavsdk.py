@@ -13,7 +13,6 @@ import asyncio
 import socket
 import threading
 import time
-from collections.abc import AsyncIterator, Callable
 from typing import TypeVar
 
 import numpy as np
@@ -27,14 +26,11 @@ from pymavlink.dialects.v20 import common as mav
 from sim.fcu import frames
 from sim.fcu.mavlink_server import Px4Mode
 from sim.fcu.sitl import Sitl, SitlConfig
+from tests.sim.mavsdk_helpers import first, free_udp_port, until
 
 T = TypeVar("T")
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def nuc_vision_feeder(sitl: Sitl, stop: threading.Event, hz: float = 30.0) -> None:
@@ -55,27 +51,8 @@ def nuc_vision_feeder(sitl: Sitl, stop: threading.Event, hz: float = 30.0) -> No
         sock.close()
 
 
-async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: float) -> T:
-    """First item of a MAVSDK subscription that satisfies ``pred``."""
-
-    async def scan() -> T:
-        async for item in gen:
-            if pred(item):
-                return item
-        raise AssertionError("subscription ended")
-
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    finally:
-        await gen.aclose()
 
 
-async def until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > t_end:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 async def fly(sitl: Sitl, port: int) -> dict[str, object]:

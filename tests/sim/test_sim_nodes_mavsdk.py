@@ -5,9 +5,7 @@ against PX4 SITL. Local position from the truth (``local_position_source = "trut
 from __future__ import annotations
 
 import asyncio
-import socket
-import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import Callable
 from typing import Any, TypeVar
 
 import pytest
@@ -21,35 +19,15 @@ from messages.topics import SIM_TRUTH
 from sim.nodes.fcu import FcuNode, FcuNodeConfig
 from sim.nodes.physics import PhysicsNode, PhysicsNodeConfig
 from sim.worlds.spec import WorldSpec
+from tests.sim.mavsdk_helpers import first, free_udp_port, until
 
 T = TypeVar("T")
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
-async def first(gen: AsyncIterator[T], pred: Callable[[T], bool], timeout_s: float) -> T:
-    async def scan() -> T:
-        async for item in gen:
-            if pred(item):
-                return item
-        raise AssertionError("subscription ended")
-
-    try:
-        return await asyncio.wait_for(scan(), timeout_s)
-    finally:
-        await gen.aclose()
 
 
-async def until(cond: Callable[[], bool], timeout_s: float, what: str) -> None:
-    t_end = time.monotonic() + timeout_s
-    while not cond():
-        if time.monotonic() > t_end:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
 
 
 async def fly(port: int, z: Callable[[], float]) -> dict[str, Any]:
