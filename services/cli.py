@@ -110,6 +110,9 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
     "world": ("export a simulated world's ground truth (mesh, design profiles, centreline)",
               lambda p: importlib.import_module("services.sim_cli").add_world_args(p),
               "services.sim_cli:world"),
+    "mission": ("fly a mission in simulation (deploy/mission.toml) and print its summary",
+                lambda p: importlib.import_module("services.mission.commands").add_args(p),
+                "services.mission.commands:mission"),
     "images": ("list a run's camera frames and poses; --export writes them as files + CSV/JSON",
                lambda p: importlib.import_module("services.inspection.commands")
                .add_images_args(p),

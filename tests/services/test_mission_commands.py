@@ -1,0 +1,62 @@
+"""`adit mission`: option -> profile override mapping, and the profile itself."""
+
+from __future__ import annotations
+
+import argparse
+
+import pytest
+
+from services.cli import build_parser
+from services.mission.commands import DEFAULT_PROFILE, mission_overrides, world_of
+from services.profile import load_profile
+
+
+def _args(*argv: str) -> argparse.Namespace:
+    return build_parser().parse_args(["mission", *argv])
+
+
+def test_profile_has_every_stack_service():
+    prof = load_profile(DEFAULT_PROFILE)
+    kinds = {s.kind for s in prof.services.values()}
+    assert {"recorder", "sim.physics", "sim.fcu", "sim.lidar", "sim.imu", "sim.uwb",
+            "localisation", "navigator", "tracker", "controller", "mavlink_bridge",
+            "mission"} <= kinds
+    assert "sim.camera" not in kinds  # off by default
+    names = list(prof.services)
+    assert names.index("mission") == len(names) - 1  # it starts last
+    assert prof.services["fcu"].config.local_position_source == "nuc"
+
+
+def test_overrides_world_length_mode_and_centring():
+    args = _args("--world", "mine", "--length", "120", "--mode", "fast",
+                 "--centring", "algorithm1")
+    ov = mission_overrides(args, DEFAULT_PROFILE)
+    assert ov["services.physics.params.world.kind"] == "mine"
+    assert ov["services.lidar.params.world.length_m"] == 120.0
+    assert ov["services.uwb.params.world.length_m"] == 120.0
+    assert ov["services.physics.params.mode"] == "fast"
+    assert ov["services.mission.params.mission.length_m"] == 120.0
+    assert ov["services.navigator.params.mission_length_m"] == 120.0
+    assert ov["services.navigator.params.params.centring"] == "mean_of_means"
+    prof = load_profile(DEFAULT_PROFILE, ov)
+    assert world_of(prof).name.startswith("mine")
+    assert prof.services["mission"].config.mission.length_m == 120.0
+
+
+def test_short_mission_gets_the_shortest_world():
+    ov = mission_overrides(_args("--length", "30"), DEFAULT_PROFILE)
+    assert ov["services.physics.params.world.length_m"] == 50.0
+    assert ov["services.mission.params.mission.length_m"] == 30.0
+
+
+def test_camera_and_user_overrides():
+    ov = mission_overrides(_args("--camera", "--set", "services.mission.params.rate_hz=10"),
+                           DEFAULT_PROFILE)
+    assert ov["services.camera.enabled"] is True
+    assert ov["services.camera.params.world.kind"] == "highway"
+    assert ov["services.mission.params.rate_hz"] == 10
+
+
+def test_unknown_world_file_is_an_error(tmp_path):
+    with pytest.raises(SystemExit):
+        mission_overrides(_args("--world", str(tmp_path / "nope.obj")), DEFAULT_PROFILE)
