@@ -14,7 +14,8 @@ damping 0 (PyBullet's default 0.04 would bias the airframe; all drag is explicit
 4. contacts are read with ``getContactPoints`` and classified.
 
 Contacts: a contact point is a **floor** contact when the tunnel's surface there faces up
-(normal within ``floor_max_slope_deg`` of +z), it touches the underside of the airframe and the
+(contact normal, or on a triangle edge the face normal under the point, within
+``floor_max_slope_deg`` of +z), it touches the underside of the airframe and the
 airframe meets it slower than ``crash_speed_mps`` (take-off, landing, resting). Anything else (a
 wall, the crown, a steep floor edge, the airframe's side or top, a hard impact) is a
 **collision**. Collision *events* are counted: an event starts at the first colliding step and
@@ -199,8 +200,9 @@ class PybulletPhysics:
             depth = max(0.0, -float(c[8]))
             local_z = float((r.T @ (pos_on_a - pos))[2])
             speed_in = -float(np.dot(prev.vel_w, n))  # approach speed along the normal
-            floor = (n[2] >= self._cos_floor and local_z <= -0.5 * hz
-                     and speed_in < self.shape.crash_speed_mps)
+            underside = local_z <= -0.5 * hz and speed_in < self.shape.crash_speed_mps
+            floor = underside and (n[2] >= self._cos_floor
+                                   or self._surface_faces_up(np.array(c[6], dtype=float)))
             info = ContactInfo(tuple(float(x) for x in c[6]), tuple(float(x) for x in n),
                                depth, self._names.get(other, f"body{other}"), floor)
             out.append(info)
@@ -216,6 +218,20 @@ class PybulletPhysics:
             self._clear_s = 0.0
         else:
             self._clear_s += dt
+
+    def _surface_faces_up(self, point_w: np.ndarray) -> bool:
+        """Whether the world surface right under a contact point is floor-like.
+
+        PyBullet reports the normal of a trimesh contact on a triangle *edge* sideways (a
+        touchdown exactly on a seam of the road looked like hitting a wall), so an underside
+        contact whose normal is not upward is checked against the face normal found by a short
+        vertical ray at that point."""
+        hit = p.rayTest((point_w[0], point_w[1], point_w[2] + 0.2),
+                        (point_w[0], point_w[1], point_w[2] - 0.2),
+                        physicsClientId=self.client)[0]
+        if hit[0] < 0 or hit[0] == self.body:
+            return False
+        return float(hit[4][2]) >= self._cos_floor
 
     # ------------------------------------------------------------------ life cycle
 

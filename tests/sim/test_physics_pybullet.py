@@ -105,3 +105,22 @@ def test_hover_holds_altitude_within_a_centimetre_on_the_fcu_loops(tunnel) -> No
         assert hold_z == pytest.approx(HZ + 1.5, abs=0.2)  # takeoff ends ~15 cm short
         assert np.abs(z - hold_z).max() < 0.01, (hold_z, z.min(), z.max())
         assert ph.collisions == 0
+
+
+@pytest.mark.parametrize("xy", [(28.0, 0.0), (28.0, 0.5), (30.0, -0.25), (13.7, 1.1)])
+def test_a_gentle_touchdown_on_a_mesh_seam_is_not_a_collision(tunnel, xy) -> None:
+    """Regression: contacts on triangle edges of the road came with sideways normals and a
+    touchdown there was counted as a collision (which ends the flight)."""
+    with physics(tunnel, (xy[0], xy[1], 0.15 + HZ)) as ph:
+        for _ in range(500):  # 1 s
+            ph.step(np.full(4, math.nan), 0.002)
+        assert ph.touching
+        assert ph.collisions == 0, ph.last_collision
+
+
+def test_face_normal_check_tells_floor_from_wall(tunnel) -> None:
+    """The fallback used when PyBullet reports a trimesh-edge contact normal sideways."""
+    with physics(tunnel, (10.0, 0.0, 3.0)) as ph:
+        assert ph._surface_faces_up(np.array([20.0, 0.3, 0.0]))  # on the road
+        wall_y = max(y for y, z in tunnel.profile_at(20.0).points if 0.5 < z < 1.5)
+        assert not ph._surface_faces_up(np.array([20.0, wall_y, 1.0]))  # on the side wall
