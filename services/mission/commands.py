@@ -64,6 +64,7 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
     out: dict[str, Any] = {}
     if args.camera:
         out["services.camera.enabled"] = True
+        out["services.camera_recorder.enabled"] = True
     user = dict(parse_override(t) for t in args.overrides)
     base = load_profile(profile_path, {**out, **user})
     world: dict[str, Any] = {}

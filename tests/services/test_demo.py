@@ -1,0 +1,30 @@
+"""The headline table of ``adit demo`` (paper vs adit) from a summary and a report."""
+
+from __future__ import annotations
+
+from services.demo import headline, print_table
+
+
+def test_headline_takes_adit_figures_from_summary_and_report(capsys) -> None:
+    summary = {"distance_m": 58.4, "mean_speed_mps": 2.9, "centering_rms_m": 0.081,
+               "collisions": 0}
+    report = {"images_total": 290, "images_selected": 41, "registered_images": 41,
+              "reproj_rms_px_median": 0.52, "design_area_m2": 70.72,
+              "area_error_pct_median": 0.31, "c2m_median_m": 0.034, "fscore_5cm": 0.66,
+              "stations": [{"station_m": 10.0, "area_m2": 70.5, "used_in_median": True},
+                           {"station_m": 15.0, "area_m2": 70.9, "used_in_median": True},
+                           {"station_m": 20.0, "area_m2": 60.0, "used_in_median": False}]}
+    rows = {r[0]: (r[1], r[2]) for r in headline(summary, report)}
+    assert rows["length flown [m]"] == ("200", "58.4")
+    assert rows["mean speed [m/s]"] == ("2.08", "2.90")
+    assert rows["images kept"][1] == "41 of 290"
+    assert rows["cross-section area [m²] (median station)"] == ("70.57", "70.90")
+    assert rows["area error [%] (median |error| over stations)"] == ("0.21", "0.31")
+    print_table(headline(summary, report))
+    out = capsys.readouterr().out
+    assert "| measure" in out and "70.72" in out
+
+
+def test_headline_with_no_reconstruction_says_na() -> None:
+    rows = {r[0]: r[2] for r in headline({"distance_m": 12.0}, {})}
+    assert rows["registered images"] == "n/a" and rows["F-score at 5 cm"] == "n/a"
