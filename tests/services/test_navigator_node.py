@@ -134,12 +134,13 @@ def test_malformed_and_bad_scans_are_counted_not_fatal(rig):
         rig.send_scan(LidarScan(t, "lidar", nan.xyzi), "status.bad_scan")
     held = rig.waypoints.wait_for(13)[-1]
     assert held.hold and held.c_w_m == good.c_w_m
-    assert rig.svc.state is ServiceState.DEGRADED
+    # the state is set after the counters and the waypoint: wait for it, don't race it
+    rig.wait_until(lambda: rig.svc.state is ServiceState.DEGRADED, what="DEGRADED")
     # a good scan recovers
     t = 3 * S
     rig.send_estimate(estimate(pos, t))
     rig.send_scan(tunnel_scan(pos, t), "status.ok")
-    assert rig.svc.state is ServiceState.RUNNING
+    rig.wait_until(lambda: rig.svc.state is ServiceState.RUNNING, what="recovery")
     assert rig.svc.counters["status.ok"] == 2 and rig.svc.counters["handler_errors"] == 0
 
 
