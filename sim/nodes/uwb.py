@@ -18,6 +18,7 @@ Determinism: see :mod:`sim.nodes.sensor_common` (per-cycle noise streams, crossi
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -27,8 +28,9 @@ from messages.sim import SimTruth
 from messages.topics import SIM_TRUTH, UWB_RANGES
 from services.service import Service
 from sim.nodes.sensor_common import SampleGrid, mount_pose, sample_rng
-from sim.sensors.uwb import AnchorLayout, Uwb, UwbConfig, anchors_along_tunnel
+from sim.sensors.uwb import Anchor, AnchorLayout, Uwb, UwbConfig, anchors_along_tunnel
 from sim.worlds.spec import WorldSpec, build_world
+from sim.worlds.tunnel import Tunnel
 
 __all__ = ["AnchorRow", "UwbNode", "UwbNodeConfig", "anchor_table"]
 
@@ -39,13 +41,30 @@ AnchorRow = tuple[str, tuple[float, float, float]]
 """``(anchor_id, (x, y, z))``: one surveyed anchor, world frame [m]."""
 
 
-def anchor_table(spec: WorldSpec, layout: AnchorLayout | None = None) -> list[AnchorRow]:
+def place_anchors(tunnel: Tunnel, layout: AnchorLayout,
+                  extra_layouts: tuple[AnchorLayout, ...] = ()) -> list[Anchor]:
+    """The anchors of ``layout`` (ids ``A000``, ``A001``, ...) plus one more row per extra
+    layout (ids ``B000``..., ``C000``...), e.g. a second height on the opposite walls, which
+    makes the height observable (with one height the EKF can settle on the mirror height)."""
+    rows = [layout, *extra_layouts]
+    if len(rows) > 26:
+        raise ValueError("at most 26 anchor rows")
+    out: list[Anchor] = []
+    for i, lay in enumerate(rows):
+        for a in anchors_along_tunnel(tunnel, lay):
+            out.append(a if i == 0 else dataclasses.replace(
+                a, anchor_id=f"{chr(ord('A') + i)}{a.anchor_id[1:]}"))
+    return out
+
+
+def anchor_table(spec: WorldSpec, layout: AnchorLayout | None = None,
+                 extra_layouts: tuple[AnchorLayout, ...] = ()) -> list[AnchorRow]:
     """The surveyed anchors of world ``spec`` under ``layout`` (default
-    :class:`~sim.sensors.uwb.AnchorLayout`): ``[(anchor_id, (x, y, z) world [m]), ...]`` in
-    station order, exactly the anchors a ``sim.uwb`` node with the same ``world`` and ``layout``
-    ranges to (ids ``A000``, ``A001``, ... as in its :class:`~messages.sensors.UwbRange` items).
+    :class:`~sim.sensors.uwb.AnchorLayout`) and ``extra_layouts``: ``[(anchor_id, (x, y, z)
+    world [m]), ...]``, exactly the anchors a ``sim.uwb`` node with the same ``world`` and
+    layouts ranges to (the ids of its :class:`~messages.sensors.UwbRange` items).
     Plain tuples: ready for JSON/TOML and for an EKF that must not import the simulator."""
-    anchors = anchors_along_tunnel(build_world(spec), layout)
+    anchors = place_anchors(build_world(spec), layout or AnchorLayout(), extra_layouts)
     return [(a.anchor_id, (float(a.position_w_m[0]), float(a.position_w_m[1]),
                            float(a.position_w_m[2]))) for a in anchors]
 
@@ -59,6 +78,8 @@ class UwbNodeConfig:
 
     world: WorldSpec = field(default_factory=WorldSpec)
     layout: AnchorLayout = field(default_factory=AnchorLayout)
+    extra_layouts: tuple[AnchorLayout, ...] = ()
+    """More anchor rows (e.g. ``[{ height_m = 5.5, first_side = -1 }]``: a second height)."""
     rate_hz: float = 10.0
     max_range_m: float = 60.0
     max_anchors: int = 0
@@ -97,11 +118,12 @@ class UwbNode(Service[UwbNodeConfig]):
 
     def setup(self) -> None:
         cfg = self.config
-        self.anchors = anchors_along_tunnel(build_world(cfg.world), cfg.layout)
+        self.anchors = place_anchors(build_world(cfg.world), cfg.layout, cfg.extra_layouts)
         self.uwb = Uwb(self.anchors, cfg.model())
         self.grid = SampleGrid(cfg.rate_hz)
         self._pub = self.publisher("ranges")
-        self.log.info(f"{len(self.anchors)} anchors every {cfg.layout.spacing_m:g} m")
+        self.log.info(f"{len(self.anchors)} anchors in {1 + len(cfg.extra_layouts)} row(s), "
+                      f"every {cfg.layout.spacing_m:g} m")
         self.subscribe("truth", self._on_truth, depth=cfg.queue_depth)
 
     def _on_truth(self, truth: SimTruth) -> None:

@@ -349,3 +349,18 @@ def test_mount_pose_turns_with_the_body() -> None:
                                                   float(np.sqrt(0.5))))
     assert pos == pytest.approx([1.0, 3.0, 3.5])
     assert q == pytest.approx([0.0, 0.0, 1.0, 0.0], abs=1e-12)  # 180 deg about z
+
+
+def test_uwb_second_anchor_row_at_another_height() -> None:
+    """A second row (other height, opposite walls) makes the tag's height observable."""
+    from sim.nodes.uwb import anchor_table
+    from sim.sensors.uwb import AnchorLayout
+
+    rows = anchor_table(WORLD, AnchorLayout(), (AnchorLayout(height_m=5.5, first_side=-1),))
+    a = {k: p for k, p in rows if k.startswith("A")}
+    b = {k: p for k, p in rows if k.startswith("B")}
+    assert len(a) == len(b) > 0 and len(rows) == len(set(k for k, _ in rows))
+    assert all(p[2] == pytest.approx(2.5, abs=0.01) for p in a.values())
+    assert all(p[2] == pytest.approx(5.5, abs=0.01) for p in b.values())
+    assert np.sign(a["A000"][1]) == -np.sign(b["B000"][1])  # opposite walls at one station
+    assert anchor_table(WORLD) == [r for r in rows if r[0].startswith("A")]
