@@ -50,8 +50,10 @@ from osqp.interface import SolverStatus
 
 from messages.control import AttitudeRateThrust
 from messages.navigation import Reference
+from messages.rotation import matrix_to_quat as rotmat_to_quat
+from messages.rotation import quat_to_matrix as quat_to_rotmat
 from messages.state import StateEstimate
-from sim.airframe import GRAVITY_MPS2, AirframeParams, quat_to_rotmat, rotmat_to_quat
+from sim.airframe import GRAVITY_MPS2, AirframeParams
 
 _ACCEPT = (int(SolverStatus.OSQP_SOLVED), int(SolverStatus.OSQP_SOLVED_INACCURATE))
 _DEGRADED = (int(SolverStatus.OSQP_MAX_ITER_REACHED), int(SolverStatus.OSQP_TIME_LIMIT_REACHED))

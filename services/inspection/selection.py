@@ -81,8 +81,8 @@ import numpy as np
 import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
+from messages.rotation import quat_to_matrix
 from sim.sensors.camera import R_MOUNT_OPTICAL, CameraConfig, Intrinsics
-from sim.sensors.lidar import quat_to_matrix
 from sim.worlds.meshio import TriangleMesh
 
 __all__ = [

@@ -35,9 +35,9 @@ from messages.control import (
     VehicleCommandKind,
     VehicleStatus,
 )
+from messages.rotation import quat_to_euler
 from messages.sensors import ImuSample
 from messages.state import StateEstimate
-from sim.airframe import quat_to_euler
 from sim.fcu import frames
 
 MAV = mavlink

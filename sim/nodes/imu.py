@@ -22,12 +22,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from messages.rotation import quat_to_matrix
 from messages.sim import SimTruth
 from messages.topics import IMU, SIM_TRUTH
 from services.service import Service
 from sim.nodes.sensor_common import SampleGrid, quat_mul
 from sim.sensors.imu import Imu, ImuConfig
-from sim.sensors.lidar import quat_to_matrix
 
 __all__ = ["ImuNode", "ImuNodeConfig"]
 

@@ -25,9 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from messages.rotation import quat_mul
+from messages.rotation import quat_mul, quat_to_matrix
 from messages.sim import SimTruth
-from sim.sensors.lidar import quat_to_matrix
 
 __all__ = ["Crossing", "SampleGrid", "mount_pose", "quat_mul", "sample_rng"]
 

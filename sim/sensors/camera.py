@@ -53,8 +53,8 @@ import pybullet as p
 from numpy.typing import ArrayLike, NDArray
 
 from messages.common import ImageFormat
+from messages.rotation import quat_to_matrix
 from messages.sensors import CameraCalibration, CameraImage
-from sim.sensors.lidar import quat_to_matrix
 
 __all__ = [
     "R_MOUNT_OPTICAL",
