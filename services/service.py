@@ -275,17 +275,13 @@ class Service(Generic[C]):
             raise KeyError(f"{self.name}: {role!r} is not an input role")
         codec = _codec.codec_for(topic.message_type)
         sub = _Subscription(role, self.bus.key(self.topic_name(role)), codec, handler,
-                            collections.deque(maxlen=100), query=True)
-        self._subs.append(sub)
-        counters, q = self.counters, self._queue
+                            collections.deque(), query=True)
+        push = self._enqueuer(sub, depth=100)
 
         def on_query(query: Any) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
             encoding = str(query.encoding) if query.encoding is not None else ""
-            if len(sub.pending) == sub.pending.maxlen:
-                counters[f"dropped.{role}"] += 1
-            sub.pending.append(_QuerySample(sub.key, payload, encoding, query=query))
-            q.put(sub)
+            push(_QuerySample(sub.key, payload, encoding, query=query))
 
         self._own(self.bus.declare_queryable(sub.key, on_query))
 
@@ -327,17 +323,22 @@ class Service(Generic[C]):
         self._attach(_Subscription(role, key, codec, handler, collections.deque()), depth)
 
     def _attach(self, sub: _Subscription, depth: int) -> None:
+        self._own(self.bus.subscribe_raw(sub.key, self._enqueuer(sub, depth)))
+
+    def _enqueuer(self, sub: _Subscription, depth: int) -> Callable[[RawSample], None]:
+        """Register ``sub`` and return what Zenoh's threads call per sample: keep at most
+        ``depth`` waiting (dropping the oldest, ``dropped.<role>``) and wake the executor."""
         sub.pending = collections.deque(maxlen=depth)
         self._subs.append(sub)
         counters, q = self.counters, self._queue
 
-        def on_sample(sample: RawSample) -> None:
+        def push(sample: RawSample) -> None:
             if len(sub.pending) == sub.pending.maxlen:
                 counters[f"dropped.{sub.role}"] += 1
             sub.pending.append(sample)
             q.put(sub)
 
-        self._own(self.bus.subscribe_raw(sub.key, on_sample))
+        return push
 
     def _dispatch(self, sub: _Subscription) -> None:
         try:
