@@ -11,7 +11,10 @@ is ``physics_hz / tick_hz`` physics substeps. Tick ``k`` is at ``t_k = boot + k 
 
 :class:`LockstepGate` keeps slow sensors deterministic: for a topic with period ``P`` the sim may
 not advance beyond ``t + P`` until a message stamped ``>= t`` has arrived on it (stamps are the
-``t_ns`` of the truth the sensor used).
+``t_ns`` of the truth the sensor used). A gate added ``from_first`` holds only once its first
+message has arrived: for a stream that starts mid-run and then never stops, such as the NUC
+controller's commands (published from the first reference on), so the sim cannot run ahead of
+the closed loop by more than ``P`` of sim time.
 """
 
 from __future__ import annotations
@@ -82,11 +85,13 @@ class Wind:
 class LockstepTopic:
     """A sensor topic the sim waits for in lockstep: ``topic`` (name under the vehicle),
     ``period_s`` its period; ``message`` ``"module:Class"`` of its type (default: looked up in
-    :data:`messages.topics.DEFAULT_TOPICS` by name)."""
+    :data:`messages.topics.DEFAULT_TOPICS` by name); ``from_first``: the gate holds only after
+    the topic's first message (see :class:`LockstepGate`)."""
 
     topic: str
     period_s: float
     message: str = ""
+    from_first: bool = False
 
     def __post_init__(self) -> None:
         if self.period_s <= 0:
@@ -100,16 +105,22 @@ class LockstepGate:
         self.t0_ns = t0_ns
         self.period_ns: dict[str, int] = {}
         self.last_ns: dict[str, int] = {}
+        self._from_first: set[str] = set()
 
-    def add(self, topic: str, period_s: float) -> None:
+    def add(self, topic: str, period_s: float, from_first: bool = False) -> None:
         self.period_ns[topic] = round(period_s * 1e9)
+        if from_first:
+            self._from_first.add(topic)
 
     def observe(self, topic: str, stamp_ns: int) -> None:
         if topic in self.period_ns:
             self.last_ns[topic] = max(self.last_ns.get(topic, stamp_ns), stamp_ns)
 
     def horizon_ns(self, topic: str) -> int:
-        """The latest time the sim may reach before ``topic``'s next message."""
+        """The latest time the sim may reach before ``topic``'s next message (no limit for a
+        ``from_first`` gate that has seen nothing yet)."""
+        if topic not in self.last_ns and topic in self._from_first:
+            return 2**63 - 1
         return self.last_ns.get(topic, self.t0_ns) + self.period_ns[topic]
 
     def blocking(self, t_ns: int) -> list[str]:

@@ -156,7 +156,7 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
 
     def _add_gate(self, spec: LockstepTopic) -> None:
         codec = _codec.codec_for(_message_type(spec))
-        self.core.gate.add(spec.topic, spec.period_s)
+        self.core.gate.add(spec.topic, spec.period_s, spec.from_first)
 
         def on_sample(sample: RawSample) -> None:
             try:

@@ -66,6 +66,15 @@ def test_lockstep_gate_allows_one_period_past_the_last_stamp() -> None:
     assert g.horizon_ns("sensors/lidar/points") == 200_000_000
 
 
+def test_lockstep_gate_from_first_holds_only_after_the_first_message() -> None:
+    g = LockstepGate(t0_ns=0)
+    g.add("control/attitude_rate", 0.02, from_first=True)
+    assert g.blocking(10**12) == []  # the controller has not started: no limit
+    g.observe("control/attitude_rate", 5_000_000_000)
+    assert g.blocking(5_020_000_000) == []
+    assert g.blocking(5_020_000_001) == ["control/attitude_rate"]
+
+
 # ----------------------------------------------------------------------------- nodes
 def run_sim(bus: Bus, start_service, typed_inbox, *, ticks: int,
             mode: SimMode = SimMode.FAST, fcu: FcuNodeConfig | None = None,
