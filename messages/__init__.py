@@ -34,7 +34,7 @@ from messages.control import (
     VehicleStatus,
 )
 from messages.mission import MissionPhase, MissionStatus, TrackerCommand, TrackerMode
-from messages.navigation import GraphEdge, GraphNode, NavGraph, Reference, Waypoint
+from messages.navigation import AxisOffset, GraphEdge, GraphNode, NavGraph, Reference, Waypoint
 from messages.sensors import (
     CameraCalibration,
     CameraImage,
@@ -52,6 +52,7 @@ __all__ = [
     "REGISTRY",
     "AttitudeRateThrust",
     "AttitudeState",
+    "AxisOffset",
     "CameraCalibration",
     "CameraImage",
     "ClockTick",

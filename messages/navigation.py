@@ -64,3 +64,25 @@ class Reference:
     jerk_w_mps3: Vec3
     heading_rad: float
     heading_rate_radps: float
+
+
+@json_message("adit.AxisOffset")
+@dataclass(frozen=True)
+class AxisOffset:
+    """Where one LiDAR scan puts the vehicle in the tunnel's cross-section.
+
+    ``offset_left_m`` / ``offset_up_m`` [m]: the body's offset from the centre of the measured
+    cross-section at the body's station, along the level frame's y (left) and z (up) axes; the
+    level frame is the body position rotated by ``heading_rad`` [rad, world yaw] about world z
+    (x forward, z up). ``std_left_m`` / ``std_up_m`` [m]: 1-sigma of each component.
+    ``pos_w_m`` [m, world]: the state estimate the scan was placed with (so a consumer can move
+    the fix to a later estimate). ``t_ns``: the scan's time.
+    """
+
+    t_ns: int
+    offset_left_m: float
+    offset_up_m: float
+    std_left_m: float
+    std_up_m: float
+    heading_rad: float
+    pos_w_m: Vec3

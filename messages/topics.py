@@ -13,7 +13,7 @@ from typing import Any, Generic, TypeVar
 
 from messages.control import AttitudeRateThrust, AttitudeState, VehicleCommand, VehicleStatus
 from messages.mission import MissionStatus, TrackerCommand
-from messages.navigation import NavGraph, Reference, Waypoint
+from messages.navigation import AxisOffset, NavGraph, Reference, Waypoint
 from messages.sensors import CameraCalibration, CameraImage, ImuSample, LidarScan, UwbRangeSet
 from messages.sim import MotorCommand, SimStatus, SimTruth
 from messages.state import FrameTransform, PoseStamped, StateEstimate
@@ -73,6 +73,7 @@ SIM_STATUS = Topic("sim/status", SimStatus)
 
 WAYPOINT = Topic("nav/waypoint", Waypoint)
 NAV_GRAPH = Topic("nav/graph", NavGraph)
+NAV_AXIS_OFFSET = Topic("nav/axis_offset", AxisOffset)
 REFERENCE = Topic("control/reference", Reference)
 ATTITUDE_RATE_CMD = Topic("control/attitude_rate", AttitudeRateThrust)
 TRACKER_COMMAND = Topic("control/tracker/command", TrackerCommand)

@@ -27,6 +27,14 @@ flight controller's attitude, an input of the filter, not a state) and ``ranges`
 * **Surveyed anchors** (``anchors``, optional ``[[id, [x, y, z]], ...]``): when given, each
   range's anchor position is replaced by the surveyed one and ranges to unknown anchors are
   dropped (``ranges_unknown_anchor``); otherwise the position each range carries is used.
+* **Axis offsets** (``axis``, off by default): each navigator
+  :class:`~messages.navigation.AxisOffset` (the body's place in the measured cross-section) is
+  turned into the body's offset from the *design* axis along the section's left/up unit vectors
+  at the estimate's station, moved from the scan time to the filter time by the filter's own
+  motion, and fused by :meth:`LocalisationCore.update_axis_offset` (2-dof gate). UWB anchors at
+  one height leave the height nearly unobservable; the section makes it (and the lateral
+  offset) a direct measurement. Counters ``axis_offsets_fused`` / ``_gated`` / ``_stale`` /
+  ``_invalid`` / ``_before_init``.
 * Service state mirrors the estimate health: HEALTHY -> RUNNING, DEGRADED -> DEGRADED,
   LOST -> FAILED; DEGRADED while not yet initialised.
 
@@ -43,15 +51,20 @@ import enum
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from messages.common import EstimateHealth, ServiceState
 from messages.control import AttitudeState
+from messages.navigation import AxisOffset
 from messages.rotation import quat_mul, yaw_of_quat
 from messages.sensors import ImuSample, UwbRangeSet
-from messages.topics import FCU_ATTITUDE, IMU, STATE_ESTIMATE, UWB_RANGES
+from messages.topics import FCU_ATTITUDE, IMU, NAV_AXIS_OFFSET, STATE_ESTIMATE, UWB_RANGES
 from services.localisation.core import LocalisationConfig, LocalisationCore, LocalisationStats
 from services.service import Service
+from sim.worlds.spec import WorldSpec, build_world
+from sim.worlds.tunnel import Tunnel
 
-__all__ = ["InitMode", "LocalisationNode", "LocalisationNodeConfig"]
+__all__ = ["AxisFusionConfig", "InitMode", "LocalisationNode", "LocalisationNodeConfig"]
 
 _STATS = tuple(f.name for f in dataclasses.fields(LocalisationStats))
 _SERVICE_STATE = {EstimateHealth.HEALTHY: ServiceState.RUNNING,
@@ -69,6 +82,29 @@ def _default_ekf() -> LocalisationConfig:
 
 
 @dataclass(frozen=True)
+class AxisFusionConfig:
+    """Fusing the navigator's axis offsets (``axis_offset``) against the tunnel's design axis.
+
+    * ``enabled``: subscribe and fuse (off: the input is not even subscribed);
+    * ``design``: the tunnel whose design axis (centreline + centroid of the design profile)
+      the offsets are measured from, as a :class:`~sim.worlds.spec.WorldSpec` (for a real
+      tunnel: ``kind = "file"`` with its design profile and centreline files);
+    * ``design_std_m`` [m]: as-built vs design tolerance, added in quadrature to each offset's
+      own 1-sigma;
+    * ``max_age_s`` [s]: an offset whose scan is older than this (filter time) is dropped.
+    """
+
+    enabled: bool = False
+    design: WorldSpec = field(default_factory=WorldSpec)
+    design_std_m: float = 0.03
+    max_age_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.design_std_m < 0 or self.max_age_s <= 0:
+            raise ValueError("need design_std_m >= 0 and max_age_s > 0")
+
+
+@dataclass(frozen=True)
 class LocalisationNodeConfig:
     """``localisation`` parameters.
 
@@ -79,7 +115,9 @@ class LocalisationNodeConfig:
       on the pad), ``align_fcu_yaw``: see the module docstring;
     * ``output_rate_hz`` [Hz]: 0 publishes every IMU sample, else at most about this rate;
     * ``attitude_max_age_s`` [s]; ``imu_queue_depth`` (deep: 250 Hz must never drop);
-      ``max_pending_range_sets``; ``anchors``: optional survey; ``frame_id`` of the output.
+      ``max_pending_range_sets``; ``anchors``: optional survey; ``frame_id`` of the output;
+    * ``axis``: the LiDAR axis-offset fusion (:class:`AxisFusionConfig`, sub-table
+      ``[services.<name>.params.axis]``).
     """
 
     ekf: LocalisationConfig = field(default_factory=_default_ekf)
@@ -95,6 +133,7 @@ class LocalisationNodeConfig:
     max_pending_range_sets: int = 20
     anchors: tuple[tuple[str, tuple[float, float, float]], ...] = ()
     frame_id: str = "world"
+    axis: AxisFusionConfig = field(default_factory=AxisFusionConfig)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "init_mode", InitMode(self.init_mode))  # a plain str too
@@ -115,7 +154,8 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
     """UWB/IMU EKF fed from the bus (see the module docstring)."""
 
     Config = LocalisationNodeConfig
-    inputs = {"imu": IMU, "attitude": FCU_ATTITUDE, "ranges": UWB_RANGES}
+    inputs = {"imu": IMU, "attitude": FCU_ATTITUDE, "ranges": UWB_RANGES,
+              "axis_offset": NAV_AXIS_OFFSET}
     outputs = {"estimate": STATE_ESTIMATE}
 
     def setup(self) -> None:
@@ -132,6 +172,10 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
         self.subscribe("imu", self._on_imu, depth=cfg.imu_queue_depth)
         self.subscribe("attitude", self._on_attitude, depth=200)
         self.subscribe("ranges", self._on_ranges, depth=50)
+        self._design: Tunnel | None = None
+        if cfg.axis.enabled:
+            self._design = build_world(cfg.axis.design)
+            self.subscribe("axis_offset", self._on_axis_offset, depth=20)
         self.set_state(ServiceState.DEGRADED, "waiting for initialisation")
 
     # ------------------------------------------------------------------ inputs
@@ -220,6 +264,39 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
         while len(self._pending) > self.config.max_pending_range_sets:
             self._pending.pop(0)
             self.counters["range_sets_dropped"] += 1
+
+    def _on_axis_offset(self, msg: AxisOffset) -> None:
+        core, design, cfg = self.core, self._design, self.config.axis
+        assert design is not None
+        if not core.initialised or core.t_ns is None:
+            self.counters["axis_offsets_before_init"] += 1
+            return
+        if core.t_ns - msg.t_ns > round(cfg.max_age_s * 1e9):
+            self.counters["axis_offsets_stale"] += 1
+            return
+        vals = (msg.offset_left_m, msg.offset_up_m, msg.std_left_m, msg.std_up_m,
+                msg.heading_rad, *msg.pos_w_m)
+        if not all(math.isfinite(v) for v in vals) or min(msg.std_left_m, msg.std_up_m) <= 0:
+            self.counters["axis_offsets_invalid"] += 1
+            return
+        p_now = np.asarray(core.state().pos_w_m, dtype=np.float64)
+        # body - section centre at the scan (level frame -> world), carried to now by the
+        # filter's own motion since the scan (the scan is up to a few tenths of a second old)
+        psi = msg.heading_rad
+        d_w = (msg.offset_left_m * np.array([-math.sin(psi), math.cos(psi), 0.0])
+               + msg.offset_up_m * np.array([0.0, 0.0, 1.0])
+               + p_now - np.asarray(msg.pos_w_m, dtype=np.float64))
+        s, _ = design.centreline.world_to_section(p_now[None, :])
+        origin, rot = design.centreline.frame(float(s[0]))
+        left_w, up_w = rot[:, 1], rot[:, 2]
+        c = (design.profiles.centroid_at(s)[0] if design.profiles is not None
+             else np.zeros(2))
+        axis_point = origin + c[0] * left_w + c[1] * up_w
+        var = np.array([msg.std_left_m, msg.std_up_m]) ** 2 + cfg.design_std_m ** 2
+        ok, _ = core.update_axis_offset(core.t_ns, (float(left_w @ d_w), float(up_w @ d_w)),
+                                        np.diag(var), axis_point, left_w, up_w)
+        self.counters["axis_offsets_fused" if ok else "axis_offsets_gated"] += 1
+        self._sync_stats()
 
     def _surveyed(self, msg: UwbRangeSet) -> UwbRangeSet:
         if not self._survey:

@@ -89,6 +89,15 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
                 out[f"services.{name}.params.world.{k}"] = v
         if "mode" in fields and args.mode is not None:
             out[f"services.{name}.params.mode"] = args.mode
+        if spec.kind == "localisation" and "axis" in fields:
+            # The EKF's axis fusion measures against the tunnel's *design* axis: the highway
+            # tunnel is built to its design profile; the mine drift and a bare mesh have none
+            # (their walls are the as-built truth), so there it is off.
+            if world.get("kind") == "highway":
+                for k, v in world.items():
+                    out[f"services.{name}.params.axis.design.{k}"] = v
+            else:
+                out[f"services.{name}.params.axis.enabled"] = False
         if spec.kind == "mission" and length is not None:
             out[f"services.{name}.params.mission.length_m"] = float(length)
         if spec.kind == "navigator":

@@ -8,6 +8,7 @@
 from services.navigator.core import (
     CentringMode,
     ClearanceResult,
+    HeadingMode,
     Navigator,
     NavigatorParams,
     NavOutput,
@@ -20,6 +21,7 @@ from services.navigator.core import (
 __all__ = [
     "CentringMode",
     "ClearanceResult",
+    "HeadingMode",
     "NavOutput",
     "NavStatus",
     "Navigator",

@@ -6,7 +6,10 @@ from a short buffer, runs :meth:`Navigator.step` and publishes the resulting
 :class:`~messages.navigation.Waypoint` on ``waypoint`` (:data:`~messages.topics.WAYPOINT`);
 the core's hold outputs (bad scan, end of tunnel, mission complete, obstacle) are published too,
 flagged ``hold``, so the tracker stops. The connectivity graph goes out on ``graph``
-(:data:`~messages.topics.NAV_GRAPH`) at ``graph_rate_hz`` of the service clock.
+(:data:`~messages.topics.NAV_GRAPH`) at ``graph_rate_hz`` of the service clock. Each fresh scan
+outside a junction also gives the vehicle's offset from the measured section centre on
+``axis_offset`` (:data:`~messages.topics.NAV_AXIS_OFFSET`, always from polygon centroids), which
+the EKF can fuse against the design axis.
 
 Scans are large and a step takes tens of milliseconds, so the scan subscription keeps only
 ``scan_depth`` samples: under load the oldest scans drop (``dropped.scan``) rather than queue.
@@ -25,9 +28,11 @@ import math
 from dataclasses import dataclass, field
 
 from messages.common import EstimateHealth, ServiceState
+from messages.navigation import AxisOffset
+from messages.rotation import yaw_of_quat
 from messages.sensors import LidarScan
 from messages.state import StateEstimate
-from messages.topics import LIDAR_SCAN, NAV_GRAPH, STATE_ESTIMATE, WAYPOINT
+from messages.topics import LIDAR_SCAN, NAV_AXIS_OFFSET, NAV_GRAPH, STATE_ESTIMATE, WAYPOINT
 from services.navigator.core import (
     Navigator,
     NavigatorParams,
@@ -84,7 +89,7 @@ class NavigatorNode(Service[NavigatorNodeConfig]):
 
     Config = NavigatorNodeConfig
     inputs = {"scan": LIDAR_SCAN, "estimate": STATE_ESTIMATE}
-    outputs = {"waypoint": WAYPOINT, "graph": NAV_GRAPH}
+    outputs = {"waypoint": WAYPOINT, "graph": NAV_GRAPH, "axis_offset": NAV_AXIS_OFFSET}
 
     def setup(self) -> None:
         cfg = self.config
@@ -97,6 +102,7 @@ class NavigatorNode(Service[NavigatorNodeConfig]):
         self.last_output: NavOutput | None = None
         self._wp_pub = self.publisher("waypoint")
         self._graph_pub = self.publisher("graph")
+        self._axis_pub = self.publisher("axis_offset")
         self.subscribe("estimate", self._on_estimate, depth=100)
         self.subscribe("scan", self._on_scan, depth=cfg.scan_depth)
         self.timer(1.0 / cfg.graph_rate_hz, self._publish_graph, name="graph")
@@ -138,6 +144,11 @@ class NavigatorNode(Service[NavigatorNodeConfig]):
         self.last_output = out
         self.counters[f"status.{out.status.value}"] += 1
         self._wp_pub.publish(out.waypoint)
+        if out.axis_offset is not None and out.fresh:
+            left, up, s_left, s_up = out.axis_offset
+            yaw = yaw_of_quat(est.q_wb)
+            self._axis_pub.publish(AxisOffset(scan.t_ns, left, up, s_left, s_up, yaw, est.pos_w_m))
+            self.counters["axis_offsets"] += 1
         if out.fresh or out.status in (NavStatus.END_OF_TUNNEL, NavStatus.MISSION_COMPLETE):
             self._bad_since_ns = None
             if self.state is ServiceState.DEGRADED:

@@ -23,6 +23,7 @@ import messages
 from messages import (
     AttitudeRateThrust,
     AttitudeState,
+    AxisOffset,
     CameraCalibration,
     CameraImage,
     ClockTick,
@@ -175,6 +176,9 @@ SAMPLES: dict[type, Callable[[], Any]] = {
     Waypoint: lambda: Waypoint(t_ns=T0, seq=17, c_w_m=(7.25, -0.3, 1.3), heading_rad=0.0412,
                                hold=False),
     NavGraph: _nav_graph,
+    AxisOffset: lambda: AxisOffset(t_ns=T0, offset_left_m=-0.043, offset_up_m=0.112,
+                                   std_left_m=0.02, std_up_m=0.025, heading_rad=0.013,
+                                   pos_w_m=(41.2, -0.04, 3.17)),
     Reference: _reference,
     LidarScan: _lidar_scan,
     CameraImage: _camera_image,

@@ -12,15 +12,22 @@ import pytest
 
 from messages.common import EstimateHealth, ServiceState
 from messages.control import AttitudeState
+from messages.navigation import AxisOffset
 from messages.sensors import ImuSample, UwbRangeSet
 from messages.state import StateEstimate
-from messages.topics import FCU_ATTITUDE, IMU, STATE_ESTIMATE, UWB_RANGES
+from messages.topics import FCU_ATTITUDE, IMU, NAV_AXIS_OFFSET, STATE_ESTIMATE, UWB_RANGES
 from services.config import build_config
 from services.localisation.core import LocalisationConfig
-from services.localisation.node import InitMode, LocalisationNode, LocalisationNodeConfig
+from services.localisation.node import (
+    AxisFusionConfig,
+    InitMode,
+    LocalisationNode,
+    LocalisationNodeConfig,
+)
 from services.registry import resolve_kind
 from sim.sensors.imu import Imu, ImuConfig
 from sim.sensors.uwb import AnchorLayout, Uwb, UwbConfig, anchors_along_tunnel
+from sim.worlds.spec import WorldSpec
 from sim.worlds.tunnel import highway_tunnel
 
 IMU_HZ = 250
@@ -52,22 +59,25 @@ def truth(t_s: float) -> tuple[np.ndarray, np.ndarray]:
 
 class Rig:
     def __init__(self, bus, start_service, typed_inbox, wait_until, **config) -> None:
+        self.bus = bus
         self.estimates = typed_inbox(bus, STATE_ESTIMATE.name, StateEstimate)
         config.setdefault("initial_pos_w_m", tuple(P0))
+        anchors = config.pop("_anchors", ANCHORS)
         self.svc = start_service(LocalisationNode, bus, name="localisation",
                                  config=LocalisationNodeConfig(**config))
         self.imu_pub = bus.publisher(IMU.name, ImuSample)
         self.att_pub = bus.publisher(FCU_ATTITUDE.name, AttitudeState)
         self.uwb_pub = bus.publisher(UWB_RANGES.name, UwbRangeSet)
         self.imu = Imu(ImuConfig(rate_hz=IMU_HZ), seed=3)
-        self.uwb = Uwb(ANCHORS, UwbConfig(outlier_prob=0.0), seed=4)
+        self.uwb = Uwb(anchors, UwbConfig(outlier_prob=0.0), seed=4)
         self.wait_until = wait_until
         self.truth: dict[int, np.ndarray] = {}
         self.outliers = 0
 
     def fly(self, t_end_s: float, *, attitude: bool = True, outlier_every: int = 0,
-            sync: bool = True) -> None:
+            sync: bool = True, axis_offsets: bool = False) -> None:
         svc = self.svc
+        axis_pub = self.bus.publisher(NAV_AXIS_OFFSET.name, AxisOffset) if axis_offsets else None
         if attitude:
             self.att_pub.publish(AttitudeState(t_ns=0, q_wb=Q_WB, omega_b_radps=(0, 0, 0)))
             self.wait_until(lambda: svc._attitude is not None)
@@ -89,6 +99,12 @@ class Rig:
                     ranges = UwbRangeSet(ranges.t_ns, ranges.tag_id, (bad, *ranges.ranges[1:]))
                     self.outliers += 1
                 self.uwb_pub.publish(ranges)
+                if axis_pub is not None:  # what the navigator's scan of the section says
+                    _, yz = _TUNNEL.centreline.world_to_section(pos[None])
+                    off = yz[0] - _TUNNEL.profiles.centroid_at(np.array([pos[0]]))[0]
+                    est = svc.core.state().pos_w_m if svc.core.initialised else tuple(pos)
+                    axis_pub.publish(AxisOffset(t_ns, off[0] / math.cos(YAW), off[1], 0.02,
+                                                0.02, YAW, tuple(est)))
                 if sync:  # lockstep every ranging cycle (the IMU queue never overflows)
                     self.wait_until(lambda n=k + 1: svc.counters["imu_samples"] >= n,
                                     what=f"imu sample {k}")
@@ -160,3 +176,26 @@ def test_multilateration_init_and_decimated_output(bus, start_service, typed_inb
     err = [np.linalg.norm(np.asarray(e.pos_w_m) - rig.truth[e.t_ns]) for e in est
            if e.t_ns >= 2_000_000_000]
     assert max(err) < 0.5
+
+
+@pytest.mark.parametrize("fuse", [False, True])
+def test_axis_offsets_make_the_height_observable(bus, start_service, typed_inbox, wait_until,
+                                                 fuse) -> None:
+    """Anchors at one height and a take-off height guessed 0.6 m high: the ranges alone leave
+    the height error, the navigator's axis offsets against the design axis remove it."""
+    one_row = anchors_along_tunnel(_TUNNEL, AnchorLayout(height_m=2.5, first_side=1))
+    rig = Rig(bus, start_service, typed_inbox, wait_until, _anchors=one_row,
+              initial_pos_w_m=tuple(P0 + np.array([0.0, 0.0, 0.6])), initial_pos_std_m=0.5,
+              axis=AxisFusionConfig(enabled=fuse, design=WorldSpec(length_m=100.0)))
+    rig.fly(6.0, axis_offsets=True)
+    est = rig.estimates.wait_for(int(6.0 * IMU_HZ) + 1)
+    late = [e for e in est if e.t_ns >= 4_000_000_000]
+    dz = max(abs(e.pos_w_m[2] - rig.truth[e.t_ns][2]) for e in late)
+    dy = max(abs(e.pos_w_m[1] - rig.truth[e.t_ns][1]) for e in late)
+    c = rig.svc.counters
+    if fuse:
+        assert c["axis_offsets_fused"] >= 50 and c["axis_offsets_gated"] <= 2
+        assert dz < 0.05 and dy < 0.05, (dz, dy)
+    else:
+        assert c.get("axis_offsets_fused", 0) == 0
+        assert dz > 0.1, dz  # what the fusion is for

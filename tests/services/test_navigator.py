@@ -5,6 +5,7 @@ our polygon-centroid mode against the mean-of-means, and a ray-cast LiDAR scan."
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,7 +18,9 @@ from services.navigator.core import (
     NavigatorParams,
     NavStatus,
     SensorMount,
+    SlabCentres,
     VehiclePose,
+    axis_offset,
     forward_clearance,
     mean_of_means,
     polygon_centroid_by_angle,
@@ -478,3 +481,37 @@ def test_pose_from_state_estimate():
     pose = VehiclePose.from_state(st)
     assert pose.pos_w_m == (1.0, 2.0, 3.0) and pose.q_wb == (0.0, 0.0, 0.1, 0.995)
     assert pose.vel_w_mps == (0.5, 0.0, 0.0)
+
+
+@pytest.mark.parametrize("centring", [MM, POLY])
+def test_raycast_axis_offset_measures_the_place_in_the_section(highway_lidar, centring):
+    """The offset for the EKF comes from polygon centroids in either centring mode: within 5 cm
+    of the true offset from the axis with this sparse 32-channel scan (the slabs next to the
+    vehicle are outside the field of view, so the fit is extrapolated from 4-8 m ahead; 64
+    channels: ~1 cm)."""
+    tun, lidar = highway_lidar
+    axis = tun.axis_point(100.0)
+    for dy, dz, yaw in [(0.0, 0.0, 0.0), (1.5, -0.8, 0.05), (-2.0, 0.5, -0.1)]:
+        pos = axis + np.array([0.0, dy, dz])
+        q = quat_from_euler(roll=0.03, pitch=-0.05, yaw=yaw)
+        out = Navigator(NavigatorParams(centring=centring)).step(0, lidar.scan(pos, q),
+                                                                 VehiclePose(tuple(pos), q))
+        assert out.axis_offset is not None
+        left, up, s_left, s_up = out.axis_offset
+        # along the level frame's left axis, yawed by `yaw` from the section's
+        assert left == pytest.approx(dy / math.cos(yaw), abs=0.05)
+        assert up == pytest.approx(dz, abs=0.05)
+        assert 0.02 <= s_left < 0.1 and 0.02 <= s_up < 0.1
+
+
+def test_axis_offset_needs_enough_slabs():
+    sc = SlabCentres(np.arange(-2.0, 13.0), *(np.full(15, np.nan),) * 2, np.zeros(15, bool),
+                     np.full(15, 100), np.zeros(15), ((),) * 15, np.full(15, np.nan),
+                     np.full(15, np.nan))
+    assert axis_offset(sc, NavigatorParams()) is None
+    y = np.full(15, np.nan)
+    y[5:7] = 0.3  # two valid slabs in the window: too few
+    assert axis_offset(replace(sc, poly_y_m=y, poly_z_m=y), NavigatorParams()) is None
+    y[5:9] = 0.3
+    left, up, *_ = axis_offset(replace(sc, poly_y_m=y, poly_z_m=-y), NavigatorParams())
+    assert (left, up) == pytest.approx((-0.3, 0.3))
