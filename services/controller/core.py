@@ -38,6 +38,8 @@ safe hover command (level the current heading, hover thrust) flagged in the outp
 
 from __future__ import annotations
 
+import bisect
+import collections
 import contextlib
 import math
 from dataclasses import dataclass, field
@@ -51,6 +53,7 @@ from osqp.interface import SolverStatus
 from messages.control import AttitudeRateThrust
 from messages.navigation import Reference
 from messages.rotation import matrix_to_quat as rotmat_to_quat
+from messages.rotation import quat_mul
 from messages.rotation import quat_to_matrix as quat_to_rotmat
 from messages.state import StateEstimate
 from sim.airframe import GRAVITY_MPS2, AirframeParams
@@ -104,9 +107,24 @@ class ControllerParams:
     """Reference governor: when the reference is further than this from the estimate, the whole
     horizon is shifted toward the vehicle so that it is this far. A short horizon with an LQR
     terminal cost would otherwise trade the (soft) speed limits for a large position error."""
-    dist_gain: float = 0.01
-    """Per-tick gain of the disturbance-acceleration observer (0 disables it)."""
+    dist_gain: float = 0.0
+    """Per-estimate gain of the disturbance-acceleration observer (0 disables it). Off by
+    default: in the closed loop of the cores it takes out the drag (0.01 gives < 2 cm ramp
+    error), but in the full process stack it destabilised the loop (0.01: a lateral limit
+    cycle of +-0.8 m, +-25 deg roll at 3 m/s; 0.002: a vertical runaway 8 s into the flight),
+    and without it the stack flew 200 m with 0.036 m lateral / 0.044 m vertical centring RMS.
+    The price: no integral action, so the drag leaves a 5-10 cm along-track lag at 3 m/s and
+    a thrust-model error a height offset."""
     dist_max_mps2: float = 3.0
+    predict_estimate: bool = True
+    """Carry the estimate from its stamp to the tick time (at most ``max_predict_s``) with the
+    accelerations the vehicle had meanwhile (thrust at its attitude + the disturbance): over
+    the bus the estimate arrives tens of milliseconds late, and the loop without this goes into
+    a lateral limit cycle at ~40 ms (measured in the closed-loop harness)."""
+    max_predict_s: float = 0.15
+    actuation_delay_s: float = 0.0
+    """Known delay from command to thrust (link + flight controller) [s]: the MPC plans from
+    the state predicted that far ahead with the commands already sent."""
     ref_timeout_s: float = 0.5
     """A reference older than this (or an estimate) is invalid -> hover fallback."""
     max_iter: int = 200
@@ -352,6 +370,11 @@ class MpcController:
         self._d_hat = np.zeros(3)
         self._prev_xv: np.ndarray | None = None
         self._prev_t_ns: int | None = None
+        # (tick t_ns, thrust acceleration at the attitude then, commanded acceleration,
+        # commanded body rates)
+        self._hist: collections.deque[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = (
+            collections.deque(maxlen=64))
+        self._hist_t: collections.deque[int] = collections.deque(maxlen=64)
 
     @property
     def solver(self) -> osqp.OSQP:
@@ -432,35 +455,109 @@ class MpcController:
             rx, ra, heading, heading_rate = self.reference_horizon(t_ns, reference)
             jerk_ref = np.asarray(reference.jerk_w_mps3)
 
-        x0 = np.hstack([pos, vel])
+        x_est = np.hstack([pos, vel])
+        self._update_disturbance(estimate.t_ns, x_est)
+        x0 = x_est
+        q_now = q / np.linalg.norm(q)
+        if p.predict_estimate:
+            age = min(max(t_ns - estimate.t_ns, 0), round(p.max_predict_s * 1e9))
+            x0 = self._predict(x0, t_ns - age, t_ns, commanded=False)
+            q_now = self._predict_attitude(q_now, t_ns - age, t_ns)
+        if p.actuation_delay_s > 0.0:
+            t_plan = t_ns + round(p.actuation_delay_s * 1e9)
+            x0 = self._predict(x0, t_ns, t_plan, commanded=True)
+            if horizon is None:
+                rx, ra, heading, heading_rate = self.reference_horizon(t_plan, reference)
+        pos = x0[:3]
         e0 = rx[0, :3] - pos
         en = float(np.linalg.norm(e0))
         if en > p.max_pos_err_m:
             rx = rx.copy()
             rx[:, :3] -= e0 * (1.0 - p.max_pos_err_m / en)
-        self._update_disturbance(t_ns, x0)
         u_des, status, iters, stime, reason = self._solve(x0, rx, ra)
         if u_des is None:
             return self._hover(t_ns, estimate, reason, status, iters, stime)
         return self._command(
-            t_ns, estimate, u_des, heading, heading_rate, jerk_ref, status, iters, stime, reason
+            t_ns, q_now, u_des, heading, heading_rate, jerk_ref, status, iters, stime, reason
         )
 
     # ---------------------------------------------------------------- internals
 
-    def _update_disturbance(self, t_ns: int, x0: np.ndarray) -> None:
+    def _remember(self, t_ns: int, u_applied: np.ndarray, rates: np.ndarray) -> None:
+        if self._hist_t and t_ns <= self._hist_t[-1]:  # time went back (a replay): start over
+            self._hist.clear()
+            self._hist_t.clear()
+        self._hist.append((t_ns, self._a_thrust.copy(), u_applied.copy(), rates.copy()))
+        self._hist_t.append(t_ns)
+
+    def _predict_attitude(self, q: np.ndarray, t_from: int, t_to: int) -> np.ndarray:
+        """Attitude ``q`` (x, y, z, w) at ``t_from`` carried to ``t_to`` with the body rates
+        commanded meanwhile (the flight controller's rate loop follows them within a few
+        milliseconds): with rate commands the attitude loop closes through the estimate, so
+        its delay matters as much as the position's."""
+        if t_to <= t_from or not self._hist:
+            return q
+        step = round(self.p.dt_s * 1e9)
+        t = t_from
+        while t < t_to:
+            dt_ns = min(step, t_to - t)
+            i = bisect.bisect_right(self._hist_t, t) - 1
+            w = self._hist[max(i, 0)][3]
+            ang = float(np.linalg.norm(w)) * dt_ns * 1e-9
+            if ang > 1e-12:
+                ax = w / np.linalg.norm(w) * math.sin(0.5 * ang)
+                q = quat_mul(q, (ax[0], ax[1], ax[2], math.cos(0.5 * ang)))
+            t += dt_ns
+        return q / np.linalg.norm(q)
+
+    def _accel_at(self, t_ns: int, commanded: bool) -> np.ndarray:
+        """The acceleration acting at ``t_ns`` from the tick history: the thrust acceleration at
+        the attitude of the latest tick at or before it (``commanded``: the command of the
+        latest tick at or before ``t_ns - actuation_delay_s``), plus the disturbance."""
+        h = self._hist
+        if not h:
+            return self._d_hat.copy()
+        if commanded:
+            t_ns -= round(self.p.actuation_delay_s * 1e9)
+        i = bisect.bisect_right(self._hist_t, t_ns) - 1
+        entry = h[max(i, 0)]
+        return (entry[2] if commanded else entry[1]) + self._d_hat
+
+    def _predict(self, x: np.ndarray, t_from: int, t_to: int, commanded: bool) -> np.ndarray:
+        """State ``x = [p, v]`` at ``t_from`` carried to ``t_to`` [ns] under the accelerations
+        of :meth:`_accel_at`, in steps of at most one control period."""
+        if t_to <= t_from:
+            return x
+        pos, vel = x[:3].copy(), x[3:].copy()
+        step = round(self.p.dt_s * 1e9)
+        t = t_from
+        while t < t_to:
+            dt_ns = min(step, t_to - t)
+            a = self._accel_at(t, commanded)
+            dt = dt_ns * 1e-9
+            pos += vel * dt + 0.5 * a * dt * dt
+            vel += a * dt
+            t += dt_ns
+        return np.hstack([pos, vel])
+
+    def _update_disturbance(self, t_est_ns: int, x_est: np.ndarray) -> None:
+        """Disturbance observer on consecutive *estimates* (their own stamps: an estimate
+        used on two ticks, or one that arrives late, is no velocity change)."""
         p = self.p
-        if p.dist_gain > 0.0 and self._prev_xv is not None and self._prev_t_ns is not None:
-            dt = (t_ns - self._prev_t_ns) * 1e-9
-            if 0.5 * p.dt_s <= dt <= 3.0 * p.dt_s:
-                v_pred = self._prev_xv[3:] + dt * (self._a_thrust + self._d_hat)
-                innov = (x0[3:] - v_pred) / dt
+        prev_t = self._prev_t_ns
+        if prev_t is not None and t_est_ns <= prev_t:
+            return
+        if p.dist_gain > 0.0 and self._prev_xv is not None and prev_t is not None:
+            dt = (t_est_ns - prev_t) * 1e-9
+            if 0.5 * p.dt_s <= dt <= 5.0 * p.dt_s:
+                a = self._accel_at(prev_t, commanded=False)  # includes the current d_hat
+                innov = (x_est[3:] - self._prev_xv[3:]) / dt - a
                 self._d_hat = self._d_hat + p.dist_gain * innov
                 nrm = float(np.linalg.norm(self._d_hat))
                 if nrm > p.dist_max_mps2:
                     self._d_hat *= p.dist_max_mps2 / nrm
-        self._prev_xv = x0
-        self._prev_t_ns = t_ns
+        self._prev_xv = x_est
+        self._prev_t_ns = t_est_ns
 
     def _solve(
         self, x0: np.ndarray, rx: np.ndarray, ra: np.ndarray
@@ -524,7 +621,7 @@ class MpcController:
     def _command(
         self,
         t_ns: int,
-        est: StateEstimate,
+        q: np.ndarray,
         u_des: np.ndarray,
         heading: float,
         heading_rate: float,
@@ -540,8 +637,6 @@ class MpcController:
         fn = float(np.linalg.norm(f))
         z_d = f / fn
         q_d = attitude_from_thrust_dir(z_d, heading)
-        q = np.asarray(est.q_wb, dtype=float)
-        q = q / np.linalg.norm(q)
         r_wb = quat_to_rotmat(q)
         if p.vertical_priority:
             # keep the commanded vertical acceleration while the attitude still turns
@@ -566,8 +661,9 @@ class MpcController:
         rates = np.clip(rates, -lim, lim)
         u_applied = f - np.array([0.0, 0.0, GRAVITY_MPS2])
         self._u_prev = u_applied
-        # what the thrust does at the current attitude (for the disturbance observer)
+        # what the thrust does at the current attitude (for the observer and the prediction)
         self._a_thrust = thrust_n / m * r_wb[:, 2] - np.array([0.0, 0.0, GRAVITY_MPS2])
+        self._remember(t_ns, u_applied, rates)
         cmd = AttitudeRateThrust(
             t_ns=t_ns,
             rates_b_radps=(float(rates[0]), float(rates[1]), float(rates[2])),
@@ -611,6 +707,7 @@ class MpcController:
         if est is not None and _finite(est.q_wb) and np.linalg.norm(est.q_wb) > 0.5:
             z_b = quat_to_rotmat(np.asarray(est.q_wb) / np.linalg.norm(est.q_wb))[:, 2]
             self._a_thrust = GRAVITY_MPS2 * z_b - np.array([0.0, 0.0, GRAVITY_MPS2])
+        self._remember(t_ns, np.zeros(3), rates)
         cmd = AttitudeRateThrust(
             t_ns=t_ns,
             rates_b_radps=(float(rates[0]), float(rates[1]), float(rates[2])),

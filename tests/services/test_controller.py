@@ -94,7 +94,7 @@ def test_step_respects_tilt_thrust_and_vertical_speed(goal, limits):
 
 
 def test_ramp_tracking_error_small():
-    p = ControllerParams()
+    p = ControllerParams(dist_gain=0.01)  # the observer (off by default) takes out the drag
     ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.5))
     v = np.array([1.5, 0.3, 0.2])
 
@@ -107,6 +107,22 @@ def test_ramp_tracking_error_small():
     err = np.linalg.norm(log.pos - log.ref, axis=1)
     assert err.max() < 0.5  # the reference starts at 1.5 m/s, the vehicle at rest
     assert err[300:].max() < 0.02  # drag taken out by the disturbance observer
+    assert np.linalg.norm(log.vel[-1] - v) < 0.02
+
+
+def test_ramp_tracking_without_the_observer_lags_by_the_drag_only():
+    p = ControllerParams()
+    assert p.dist_gain == 0.0
+    ctrl, plant = MpcController(p), RateLoopPlant(pos_w=(0.0, 0.0, 1.5))
+    v = np.array([1.5, 0.3, 0.2])
+
+    def ramp(t_ns):
+        return ref_at(t_ns, np.array([0.0, 0.0, 1.5]) + v * t_ns * 1e-9, vel=v)
+
+    log = fly(ctrl, plant, 800, ramp)
+    check_constraints(log, p)
+    err = np.linalg.norm(log.pos - log.ref, axis=1)
+    assert err[300:].max() < 0.08
     assert np.linalg.norm(log.vel[-1] - v) < 0.02
 
 
@@ -260,3 +276,53 @@ def test_horizon_from_tracker_preview():
         plant.apply(out.command)
         errs.append(np.linalg.norm(np.subtract(ref.pos_w_m, est.pos_w_m)))
     assert max(errs) < 0.05 and errs[-1] < 0.01
+
+
+def fly_delayed(ctrl: MpcController, plant: RateLoopPlant, ticks: int, ref_fn, delay: int):
+    """Closed loop with the estimate ``delay`` ticks late (stamped with its data's time, as the
+    EKF's estimate reaches the controller over the bus); returns the true lateral positions."""
+    hist, ys = [], []
+    for _ in range(ticks):
+        t = plant.t_ns
+        hist.append(plant.estimate())
+        est = hist[max(0, len(hist) - 1 - delay)]
+        plant.apply(ctrl.step(t, est, ref_fn(t)).command)
+        ys.append(plant.state.pos_w[1])
+    return np.asarray(ys)
+
+
+def test_late_estimate_is_carried_to_the_tick():
+    """A 60 ms late estimate of a vehicle in steady 2 m/s flight: with the prediction the MPC
+    commands what it commands for a fresh estimate of the same flight; without, it sees the
+    vehicle 12 cm behind and pushes forward."""
+    from dataclasses import replace
+
+    t_ns = 10_000_000_000
+    ref = ref_at(t_ns, (20.0, 0.0, 2.0), vel=(2.0, 0.0, 0.0))
+
+    def command(age_s: float, predict: bool) -> float:
+        plant = RateLoopPlant(pos_w=(20.0 - 2.0 * age_s, 0.0, 2.0))
+        plant.state.vel_w[:] = (2.0, 0.0, 0.0)
+        est = replace(plant.estimate(), t_ns=t_ns - round(age_s * 1e9))
+        ctrl = MpcController(ControllerParams(predict_estimate=predict, dist_gain=0.0))
+        return ctrl.step(t_ns, est, ref).acc_cmd_w[0]
+
+    fresh = command(0.0, True)
+    assert command(0.06, True) == pytest.approx(fresh, abs=1e-6)
+    assert command(0.06, False) > fresh + 0.3
+
+
+def test_prediction_keeps_the_loop_stable_with_a_late_estimate():
+    """Recover from a 1 m lateral offset with the estimate 50 ms late: with the prediction the
+    recovery settles; without it the loop rings (the limit cycle seen in the full stack)."""
+    def hold(t_ns):
+        return ref_at(t_ns, (0.0, 0.0, 2.0))
+
+    res = {}
+    for predict in (True, False):
+        ctrl = MpcController(ControllerParams(predict_estimate=predict))
+        plant = RateLoopPlant(pos_w=(0.0, 1.0, 2.0))
+        ys = fly_delayed(ctrl, plant, 600, hold, delay=5)
+        res[predict] = float(np.abs(ys[300:]).max())
+    assert res[True] < 0.05, res
+    assert res[False] > 2 * res[True], res
