@@ -18,6 +18,7 @@ Profile example::
     [services.recorder.params]
     topics = ["sensors/**", "state/**"]   # relative to adit/<vehicle>/; default: everything
     split_size_mb = 2000.0
+    throttle = [{ topic = "sensors/lidar/points", keep_every = 10 }]  # 1 of 10 scans
 """
 
 from __future__ import annotations
@@ -38,6 +39,20 @@ RECORDING_METADATA = "adit.recording"
 
 
 @dataclass(frozen=True)
+class Throttle:
+    """Keep only every ``keep_every``-th sample of each key matching ``topic`` (a key expression
+    relative to ``adit/<vehicle>/``), like ROS's ``topic_tools throttle``: e.g. one LiDAR scan a
+    second for the inspection report instead of ten (5 MB/s at 64 x 512)."""
+
+    topic: str
+    keep_every: int
+
+    def __post_init__(self) -> None:
+        if self.keep_every < 1:
+            raise ValueError(f"throttle {self.topic!r}: keep_every must be >= 1")
+
+
+@dataclass(frozen=True)
 class RecorderConfig:
     topics: tuple[str, ...] = ("**",)
     """Key expressions to record, relative to ``adit/<vehicle>/``."""
@@ -54,6 +69,8 @@ class RecorderConfig:
     compression: Compression = Compression.ZSTD
     queue_depth: int = 1000
     """Samples waiting for the executor; beyond it the oldest are dropped (``dropped.record``)."""
+    throttle: tuple[Throttle, ...] = ()
+    """Per-topic decimation (:class:`Throttle`); skipped samples count as ``throttled``."""
 
     def __post_init__(self) -> None:
         if not self.topics:
@@ -63,6 +80,11 @@ class RecorderConfig:
                 zenoh.KeyExpr(f"adit/v/{t}")
             except zenoh.ZError as exc:
                 raise ValueError(f"invalid key expression {t!r}: {exc}") from None
+        for th in self.throttle:
+            try:
+                zenoh.KeyExpr(f"adit/v/{th.topic}")
+            except zenoh.ZError as exc:
+                raise ValueError(f"throttle: invalid key expression {th.topic!r}: {exc}") from None
         if not self.name or "/" in self.name:
             raise ValueError("name must be a plain file name stem")
         if self.split_size_mb < 0 or self.split_duration_s < 0:
@@ -122,6 +144,10 @@ class Recorder(Service[RecorderConfig]):
         # in which they reach the executor; per key it is always the publish order.
         self._exprs = [zenoh.KeyExpr(e) for e in exprs]
         self._owner: dict[str, int] = {}
+        self._throttle = [(zenoh.KeyExpr(self.bus.key_expr(th.topic)), th.keep_every)
+                          for th in cfg.throttle]
+        self._every: dict[str, int] = {}  # key -> keep every (1: all)
+        self._seen: dict[str, int] = {}
         for i, expr in enumerate(exprs):
             self.subscribe_raw("record", expr, lambda s, i=i: self._on_sample(s, i),
                                depth=cfg.queue_depth)
@@ -137,6 +163,18 @@ class Recorder(Service[RecorderConfig]):
                     (j for j, e in enumerate(self._exprs) if e.intersects(k)), sub)
             if owner != sub:
                 return
+        if self._throttle:
+            every = self._every.get(sample.key)
+            if every is None:
+                k = zenoh.KeyExpr(sample.key)
+                every = self._every[sample.key] = next(
+                    (n for e, n in self._throttle if e.intersects(k)), 1)
+            if every > 1:
+                n = self._seen.get(sample.key, 0)
+                self._seen[sample.key] = n + 1
+                if n % every:
+                    self.counters["throttled"] += 1
+                    return
         t = max(time.time_ns(), self._last_ns)
         self._last_ns = t
         files = len(self.core.files)

@@ -41,7 +41,7 @@ from services.clock import WallClock
 from services.profile import load_profile
 from services.recorder import commands
 from services.recorder.core import ENCODING_KEY, Compression, McapRecorder, WriterOptions
-from services.recorder.node import Recorder, RecorderConfig
+from services.recorder.node import Recorder, RecorderConfig, Throttle
 from services.recorder.reader import RecordedMessage, open_recording
 from services.recorder.replay import ReplayOptions
 from services.service import ServiceContext
@@ -375,7 +375,7 @@ from pathlib import Path
 from messages import Waypoint
 from services.bus import Bus
 from services.clock import WallClock
-from services.recorder.node import Recorder, RecorderConfig
+from services.recorder.node import Recorder, RecorderConfig, Throttle
 from services.service import ServiceContext
 
 bus = Bus.in_memory("kill")
@@ -608,3 +608,29 @@ def test_recorder_config_is_validated() -> None:
         with pytest.raises(ValueError):
             RecorderConfig(**bad)  # type: ignore[arg-type]
     assert RecorderConfig().writer_options().compression is Compression.ZSTD
+
+
+def test_throttle_keeps_every_nth_sample_per_key(tmp_path: Path) -> None:
+    cfg = RecorderConfig(topics=("**",), throttle=(Throttle("blob/**", 4),))
+    bus = Bus.in_memory("test")
+    rec = Recorder(ServiceContext(name="recorder", config=cfg, bus=bus, clock=WallClock(),
+                                  run_dir=tmp_path / "run"))
+    rec.start()
+    for i in range(40):
+        bus.put_raw(bus.key(f"blob/{i % 2}"), bytes([i]), "zenoh/bytes")
+        bus.put_raw(bus.key("other"), bytes([i]), "zenoh/bytes")
+    _poll(lambda: rec.counters["recorded"] + rec.counters["throttled"] >= 80,
+          what="every sample handled")
+    rec.stop()
+    assert rec.wait_stopped(WAIT_S)
+    bus.close()
+    with open_recording(tmp_path / "run") as r:
+        got = [(m.key.rsplit("/", 2)[-2:], m.payload[0]) for m in r.messages()
+               if "/system/" not in m.key]
+    blob0 = [p for k, p in got if k == ["blob", "0"]]
+    blob1 = [p for k, p in got if k == ["blob", "1"]]
+    assert blob0 == [0, 8, 16, 24, 32] and blob1 == [1, 9, 17, 25, 33]  # every 4th, per key
+    assert len([p for k, p in got if k[-1] == "other"]) == 40
+    assert rec.counters["throttled"] == 30
+    with pytest.raises(ValueError):
+        Throttle("blob/**", 0)
