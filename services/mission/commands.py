@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from messages.topics import CAMERA_IMAGE
 from services.profile import Profile, load_profile, parse_override
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "mission.toml"
@@ -98,6 +99,17 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
                     out[f"services.{name}.params.axis.design.{k}"] = v
             else:
                 out[f"services.{name}.params.axis.enabled"] = False
+        if spec.kind == "sim.uwb" and world.get("kind") == "mine" and "extra_layouts" in fields:
+            # the mine drift is 4-5 m high: its second anchor row goes under the roof
+            out[f"services.{name}.params.extra_layouts"] = [{"height_m": 3.6, "first_side": -1}]
+        if spec.kind == "sim.physics" and args.camera and "lockstep_topics" in fields:
+            # the camera's frames gate the sim too, so none is skipped on a slow machine
+            cam = next((c for c in base.services.values() if c.kind == "sim.camera"), None)
+            gates = [dataclasses.asdict(g) for g in spec.config.lockstep_topics]
+            if cam is not None and not any(g["topic"] == CAMERA_IMAGE.name for g in gates):
+                gates.append({"topic": CAMERA_IMAGE.name,
+                              "period_s": 1.0 / cam.config.rate_hz})
+                out[f"services.{name}.params.lockstep_topics"] = gates
         if spec.kind == "mission" and length is not None:
             out[f"services.{name}.params.mission.length_m"] = float(length)
         if spec.kind == "navigator":

@@ -55,6 +55,23 @@ def test_camera_and_user_overrides():
     assert ov["services.camera.enabled"] is True
     assert ov["services.camera.params.world.kind"] == "highway"
     assert ov["services.mission.params.rate_hz"] == 10
+    gates = {g["topic"]: g for g in ov["services.physics.params.lockstep_topics"]}
+    assert gates["sensors/camera/front/image"]["period_s"] == pytest.approx(0.2)
+    assert "sensors/lidar/points" in gates and gates["control/attitude_rate"]["from_first"]
+    prof = load_profile(DEFAULT_PROFILE, ov)
+    assert len(prof.services["physics"].config.lockstep_topics) == len(gates)
+
+
+def test_axis_fusion_follows_the_world():
+    hw = mission_overrides(_args("--length", "120"), DEFAULT_PROFILE)
+    assert hw["services.localisation.params.axis.design.kind"] == "highway"
+    assert hw["services.localisation.params.axis.design.length_m"] == 120.0
+    assert load_profile(DEFAULT_PROFILE, hw).services["localisation"].config.axis.enabled
+    mine = mission_overrides(_args("--world", "mine"), DEFAULT_PROFILE)
+    assert mine["services.localisation.params.axis.enabled"] is False
+    assert mine["services.uwb.params.extra_layouts"][0]["height_m"] < 4.0
+    prof = load_profile(DEFAULT_PROFILE, mine)
+    assert not prof.services["localisation"].config.axis.enabled
 
 
 def test_unknown_world_file_is_an_error(tmp_path):
