@@ -38,6 +38,9 @@ from sim.worlds.tunnel import Tunnel
 
 __all__ = ["AirframeShape", "ContactInfo", "PybulletPhysics", "floor_height"]
 
+_STATIC_FILTER = 2
+"""Bullet's collision group of static (mass 0) bodies: the tunnel and the ground plane."""
+
 
 @dataclass(frozen=True)
 class AirframeShape:
@@ -226,9 +229,12 @@ class PybulletPhysics:
         touchdown exactly on a seam of the road looked like hitting a wall), so an underside
         contact whose normal is not upward is checked against the face normal found by a short
         vertical ray at that point."""
-        hit = p.rayTest((point_w[0], point_w[1], point_w[2] + 0.2),
-                        (point_w[0], point_w[1], point_w[2] - 0.2),
-                        physicsClientId=self.client)[0]
+        # static bodies only (Bullet's StaticFilter group): the ray passes through the
+        # airframe itself, which it would otherwise hit first when it starts inside it
+        hit = p.rayTestBatch([(point_w[0], point_w[1], point_w[2] + 0.3)],
+                             [(point_w[0], point_w[1], point_w[2] - 0.2)],
+                             collisionFilterMask=_STATIC_FILTER,
+                             physicsClientId=self.client)[0]
         if hit[0] < 0 or hit[0] == self.body:
             return False
         return float(hit[4][2]) >= self._cos_floor

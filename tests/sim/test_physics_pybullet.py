@@ -124,3 +124,14 @@ def test_face_normal_check_tells_floor_from_wall(tunnel) -> None:
         assert ph._surface_faces_up(np.array([20.0, 0.3, 0.0]))  # on the road
         wall_y = max(y for y, z in tunnel.profile_at(20.0).points if 0.5 < z < 1.5)
         assert not ph._surface_faces_up(np.array([20.0, wall_y, 1.0]))  # on the side wall
+
+
+def test_face_normal_check_looks_through_the_airframe(tunnel) -> None:
+    """Regression: the vertical ray of the fallback starts above the contact point, where the
+    resting airframe is; it must find the road under it, not the airframe's own box (a mine
+    touchdown on a seam was counted as a collision)."""
+    with physics(tunnel, (20.0, 0.3, HZ)) as ph:  # resting on the road
+        for _ in range(50):
+            ph.step(np.full(4, math.nan), 0.002)
+        assert ph.touching
+        assert ph._surface_faces_up(np.array([20.0, 0.3, 0.0]))
