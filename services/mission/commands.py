@@ -32,14 +32,16 @@ from services.profile import Profile, load_profile, parse_override
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "mission.toml"
 CENTRING = {"algorithm1": "mean_of_means", "polygon": "polygon_centroid"}
 UNLIMITED_M = 1.0e6
+END_MARGIN_M = 10.0
+"""A built-in world is built this much longer than the mission [m]."""
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--world", default="highway", metavar="highway|mine|FILE",
                    help="the tunnel: a built-in world or a mesh file (default highway)")
     p.add_argument("--length", type=float, default=None, metavar="M",
-                   help="mission length [m]; a built-in world is built this long (default: "
-                        "the profile's)")
+                   help="mission length [m]; a built-in world is built 10 m longer "
+                        "(default: the profile's)")
     p.add_argument("--mode", choices=["realtime", "lockstep", "fast"], default=None,
                    help="physics stepping (default: the profile's, lockstep)")
     p.add_argument("--centring", choices=sorted(CENTRING), default=None,
@@ -74,7 +76,10 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
         if args.length is not None:  # the shortest world the builders make is 50 m
             from sim.worlds.tunnel import MIN_LENGTH_M
 
-            world["length_m"] = max(float(args.length), MIN_LENGTH_M)
+            # the tunnel goes on past the landing point: "fly the first L metres" (a 200 m
+            # tunnel for a 200 m mission ended under the drone while it braked: the mine run
+            # stopped at station 201 of 200 and its landing fell through the open end)
+            world["length_m"] = max(float(args.length) + END_MARGIN_M, MIN_LENGTH_M)
     else:
         mesh = Path(args.world)
         if not mesh.is_file():

@@ -32,8 +32,8 @@ def test_overrides_world_length_mode_and_centring():
                  "--centring", "algorithm1")
     ov = mission_overrides(args, DEFAULT_PROFILE)
     assert ov["services.physics.params.world.kind"] == "mine"
-    assert ov["services.lidar.params.world.length_m"] == 120.0
-    assert ov["services.uwb.params.world.length_m"] == 120.0
+    assert ov["services.lidar.params.world.length_m"] == 130.0  # the tunnel goes on
+    assert ov["services.uwb.params.world.length_m"] == 130.0
     assert ov["services.physics.params.mode"] == "fast"
     assert ov["services.mission.params.mission.length_m"] == 120.0
     assert ov["services.navigator.params.mission_length_m"] == 120.0
@@ -65,7 +65,7 @@ def test_camera_and_user_overrides():
 def test_axis_fusion_follows_the_world():
     hw = mission_overrides(_args("--length", "120"), DEFAULT_PROFILE)
     assert hw["services.localisation.params.axis.design.kind"] == "highway"
-    assert hw["services.localisation.params.axis.design.length_m"] == 120.0
+    assert hw["services.localisation.params.axis.design.length_m"] == 130.0
     assert load_profile(DEFAULT_PROFILE, hw).services["localisation"].config.axis.enabled
     mine = mission_overrides(_args("--world", "mine"), DEFAULT_PROFILE)
     assert mine["services.localisation.params.axis.enabled"] is False
