@@ -48,9 +48,14 @@ Confidence of the surface (after the paper's Table 2)
 
 Cross-sections: on the **dense** cloud (photogrammetric surface) at stations every
 ``station_spacing`` m; stations whose measured coverage of the design perimeter is below
-``min_section_coverage`` are listed but left out of the median |area error| (their area would be
-mostly the design's). The LiDAR figure is computed the same way from the run's scans placed with
-the body poses (estimate, else truth) when the run has scans, else "n/a".
+``min_section_coverage``, or outside the flown stretch (first to last registered camera), are
+listed but left out of the median |area error| (their area would be mostly the design's, or
+seen only from afar). When the run has LiDAR scans the dense cloud is first put on the LiDAR's
+scale by a similarity ICP (:mod:`services.inspection.register`): the SfM model is metric only
+through the position priors, and a 0.15 % scale error from the estimate's along-track error is
+0.3 % of area; the points stay photogrammetric. The figure on the priors' scale is kept as
+``area_error_pct_median_prior_scale``. The LiDAR figure is computed the same way from the run's
+scans placed with the body poses (estimate, else truth) when the run has scans, else "n/a".
 """
 
 from __future__ import annotations
@@ -529,13 +534,19 @@ def lidar_world_cloud(run: RunData, voxel_m: float = 0.05) -> NDArray[np.float64
 class PipelineOptions:
     """``threshold``: selection overlap; ``station_spacing`` [m]; ``max_images``: keep at most
     this many selected images (a prefix of the selected chain, so the overlap guarantee holds;
-    ``None``: all); ``prior_sigma_m``: std of the position priors; ``min_section_coverage``:
-    stations below it are left out of the area-error median; ``dense_scale`` / ``dense_planes``:
-    dense matching image scale / depth planes; ``n_gt_samples``: ground-truth surface samples;
-    ``image_window``: pairs compared by the image-based fallback selection."""
+    ``None``: all); ``section_width_m``: thickness of each station's slab of points [m] (1 m:
+    ~20 dense points per 1-degree bin at 5 cm voxels; 0.5 m gave 0.24 % instead of 0.18 %
+    median |area error| on the demo flight); ``prior_sigma_m``: std of the position priors;
+    ``min_section_coverage``: stations below it are left out of the area-error median;
+    ``dense_scale`` / ``dense_planes``: dense matching image scale / depth planes;
+    ``n_gt_samples``: ground-truth surface samples;
+    ``image_window``: pairs compared by the image-based fallback selection;
+    ``register_to_lidar``: put the dense surface on the LiDAR's scale (similarity ICP, see
+    :mod:`services.inspection.register`) when the run has scans."""
 
     threshold: float = 0.70
     station_spacing: float = 5.0
+    section_width_m: float = 1.0
     max_images: int | None = None
     prior_sigma_m: float = 0.1
     min_section_coverage: float = 0.3
@@ -543,12 +554,13 @@ class PipelineOptions:
     dense_planes: int = 96
     n_gt_samples: int = 100_000
     image_window: int = 8
+    register_to_lidar: bool = True
     progress: bool = True
     seed: int = 0
 
 
 class _Stages:
-    STAGES = ("selection", "sfm", "dense", "sections", "lidar", "groundtruth", "quality",
+    STAGES = ("selection", "sfm", "dense", "lidar", "sections", "groundtruth", "quality",
               "report")
 
     def __init__(self, progress: bool) -> None:
@@ -608,7 +620,9 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
     from services.inspection.dense import DenseOptions, dense_cloud
     from services.inspection.groundtruth import compare_to_mesh, sample_mesh_surface
     from services.inspection.reconstruct import FrameInput, ReconstructOptions, reconstruct
+    from services.inspection.register import register_similarity
     from services.inspection.sections import measure_sections
+    from sim.worlds.meshio import write_point_cloud_ply
     from sim.worlds.spec import build_world
 
     opt = options or PipelineOptions()
@@ -623,6 +637,11 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                     f"(pose source: {run.pose_source}); need at least 2")
     k = run.intrinsics
     tunnel = build_world(run.world) if run.world is not None else None
+
+    def cut(points: NDArray[np.float64]) -> list:
+        assert tunnel is not None
+        return measure_sections(points, tunnel.centreline, tunnel, spacing=opt.station_spacing,
+                                half_width=0.5 * opt.section_width_m)
     rep: dict[str, Any] = {"run": run.summary(), "surfaces": {}}
     figs: dict[str, Any] = {}
     st = _Stages(opt.progress)
@@ -666,23 +685,35 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                 raise ReconstructionError(
                     "dense", "no dense point survived the filters (too little texture or "
                              "parallax between the registered images)")
+        # -------------------------------------------------------------- LiDAR
+        lidar_sections, registration, dense_prior = [], None, None
+        with st.stage("lidar"):
+            lidar_pts = lidar_world_cloud(run) if tunnel is not None else np.zeros((0, 3))
+            if len(lidar_pts):
+                lidar_sections = cut(lidar_pts)
+            if len(lidar_pts) and opt.register_to_lidar:
+                try:
+                    registration = register_similarity(dense.points, lidar_pts, seed=opt.seed)
+                except ValueError as exc:
+                    rep["lidar_registration"] = {"status": f"not registered: {exc}"}
+                else:
+                    dense_prior = dense.points
+                    dense = dataclasses.replace(dense, points=registration.apply(dense.points))
+                    write_point_cloud_ply(out / "dense_lidar_scaled.ply", dense.points,
+                                          rgb=dense.colors)
+                    rep["lidar_registration"] = {"status": "registered",
+                                                 **registration.to_dict()}
         # -------------------------------------------------------------- sections
-        sections, design_area = [], None
+        sections, design_area, sections_prior = [], None, []
         with st.stage("sections"):
             if tunnel is not None:
-                sections = measure_sections(dense.points, tunnel.centreline, tunnel,
-                                            spacing=opt.station_spacing)
+                sections = cut(dense.points)
+                if dense_prior is not None:
+                    sections_prior = cut(dense_prior)
                 if sections:
                     design_area = float(np.median([m.design_area for m in sections]))
                 elif tunnel.profiles is not None:
                     design_area = float(np.median(tunnel.profiles.areas))
-        # -------------------------------------------------------------- LiDAR
-        lidar_sections = []
-        with st.stage("lidar"):
-            lidar_pts = lidar_world_cloud(run) if tunnel is not None else np.zeros((0, 3))
-            if len(lidar_pts):
-                lidar_sections = measure_sections(lidar_pts, tunnel.centreline, tunnel,
-                                                  spacing=opt.station_spacing)
         # -------------------------------------------------------------- ground truth
         gt_dense = gt_sparse = None
         with st.stage("groundtruth"):
@@ -706,8 +737,13 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
             cent_sfm = centring(reg_c, tunnel)
         # -------------------------------------------------------------- report
         with st.stage("report"):
+            flown = None
+            if tunnel is not None and len(reg_c):
+                s_c, _ = tunnel.centreline.world_to_section(reg_c)
+                flown = (float(s_c.min()), float(s_c.max()))
             rep.update(_report_dict(run, sel, chosen, res, dense, sections, lidar_sections,
-                                    design_area, gt_dense, gt_sparse, ties, conf, cent, opt))
+                                    design_area, gt_dense, gt_sparse, ties, conf, cent, opt,
+                                    flown, sections_prior))
             rep["timings_s"] = {**st.timings, "sfm_steps": res.timings_s}
             figs = {"centring": cent, "centring_sfm": cent_sfm, "sections": sections,
                     "lidar_sections": lidar_sections, "confidence": conf, "ties": ties,
@@ -730,22 +766,31 @@ def _r(v, n=4):
     return None if v is None or not np.isfinite(v) else round(float(v), n)
 
 
-def _sections_block(sections, min_cov: float) -> tuple[list[dict], float | None]:
-    rows = []
+def _sections_block(sections, min_cov: float,
+                    flown: tuple[float, float] | None = None) -> tuple[list[dict], float | None]:
+    """Rows for the report and the median |area error| over the stations that count: measured,
+    covered at least ``min_cov`` of the design perimeter, and (when known) inside the
+    ``flown`` stretch of stations between the first and the last registered camera (a station
+    beyond the landing point is seen only from afar, at a grazing angle)."""
+    rows, used = [], []
     for m in sections:
         d = m.to_dict()
-        d["used_in_median"] = bool(np.isfinite(m.area) and m.coverage >= min_cov)
+        inside = flown is None or flown[0] <= m.station <= flown[1]
+        d["in_flown_stretch"] = inside
+        d["used_in_median"] = bool(np.isfinite(m.area) and m.coverage >= min_cov and inside)
+        if d["used_in_median"]:
+            used.append(abs(m.area_error_pct))
         rows.append(d)
-    med = _median([abs(m.area_error_pct) for m in sections
-                   if np.isfinite(m.area) and m.coverage >= min_cov])
-    return rows, med
+    return rows, _median(used)
 
 
 def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_area,
-                 gt_dense, gt_sparse, ties, conf, cent, opt) -> dict:
+                 gt_dense, gt_sparse, ties, conf, cent, opt, flown=None,
+                 sections_prior=()) -> dict:
     rms = [s.rms_reprojection_px for s in res.per_image.values()]
-    rows, med = _sections_block(sections, opt.min_section_coverage)
-    lrows, lmed = _sections_block(lidar_sections, opt.min_section_coverage)
+    rows, med = _sections_block(sections, opt.min_section_coverage, flown)
+    lrows, lmed = _sections_block(lidar_sections, opt.min_section_coverage, flown)
+    _, pmed = _sections_block(list(sections_prior), opt.min_section_coverage, flown)
     gtd = gt_dense.to_dict() if gt_dense is not None else None
     gts = gt_sparse.to_dict() if gt_sparse is not None else None
 
@@ -780,8 +825,11 @@ def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_
         "attitude_rms_deg": _r(res.attitude_rms_deg, 3),
         "design_area_m2": _r(design_area),
         "station_spacing_m": opt.station_spacing,
+        "section_width_m": opt.section_width_m,
         "stations": rows,
         "area_error_pct_median": _r(med),
+        "area_error_pct_median_prior_scale": _r(pmed) if sections_prior else "n/a",
+        "flown_stretch_m": [_r(flown[0], 2), _r(flown[1], 2)] if flown else None,
         "area_error_pct_median_lidar": _r(lmed) if lidar_sections else "n/a",
         "stations_lidar": lrows if lidar_sections else "n/a",
         "c2m_median_m": _r(_gt(gtd, "median", None), 5),
@@ -805,8 +853,11 @@ def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_
         "surfaces": {
             "sparse": "SfM tie points (COLMAP): registered_images, points_sparse, "
                       "reproj_rms_px_*, tie points, confidence, groundtruth_sparse",
-            "dense": "CPU plane-sweep dense cloud: stations, area_error_pct_median, "
-                     "c2m_*, fscore_*, groundtruth_dense",
+            "dense": "CPU plane-sweep dense cloud"
+                     + (", similarity-registered to the LiDAR cloud (lidar_registration; "
+                        "area_error_pct_median_prior_scale: before, on the priors' scale)"
+                        if sections_prior else "")
+                     + ": stations, area_error_pct_median, c2m_*, fscore_*, groundtruth_dense",
             "lidar": "LiDAR scans placed with the body poses: *_lidar"
                      + ("" if lidar_sections else " (n/a: no LiDAR scans in the run)"),
             "poses": f"camera poses from {run.pose_source}"
@@ -815,6 +866,8 @@ def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_
         },
         "exports": {"colmap_model": str(res.model_dir), "sparse_ply": str(res.sparse_ply),
                     "dense_ply": str(dense.ply) if dense.ply else None,
+                    "dense_lidar_scaled_ply": (str(Path(dense.ply).with_name(
+                        "dense_lidar_scaled.ply")) if dense.ply and sections_prior else None),
                     "database": str(res.database_path)},
     }
     return out

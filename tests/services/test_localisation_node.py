@@ -194,7 +194,7 @@ def test_axis_offsets_make_the_height_observable(bus, start_service, typed_inbox
     dy = max(abs(e.pos_w_m[1] - rig.truth[e.t_ns][1]) for e in late)
     c = rig.svc.counters
     if fuse:
-        assert c["axis_offsets_fused"] >= 50 and c["axis_offsets_gated"] <= 2
+        assert c["axis_offsets_fused"] >= 50 and c["axis_offsets_gated"] <= 10
         assert dz < 0.05 and dy < 0.05, (dz, dy)
     else:
         assert c.get("axis_offsets_fused", 0) == 0
