@@ -4,8 +4,8 @@
     Lists the run's camera frames: count, rate, path length, images per 100 m and where the
     poses come from; ``--export`` writes every frame as a file plus ``poses.csv`` and
     ``poses.json``.
-``reconstruct RUN [--threshold 0.7] [--station-spacing 5] [--section-width 1] [--out DIR]
-[--max-images N]``
+``reconstruct RUN [--threshold 0.7] [--station-spacing 5] [--section-width 1]
+[--min-coverage 0.5] [--out DIR] [--max-images N]``
     Selection -> SfM -> dense -> cross-sections -> evaluation -> report (``report.json``,
     ``report.md``, ``report.html``, figures, COLMAP model, PLY clouds) under ``--out`` (default
     ``RUN/reconstruction`` for a run folder, ``<file stem>_reconstruction`` beside an ``.mcap``).
@@ -40,6 +40,9 @@ def add_reconstruct_args(p: argparse.ArgumentParser) -> None:
                    help="cross-section stations every M metres (default 5)")
     p.add_argument("--section-width", type=float, default=1.0, metavar="M",
                    help="thickness of each station's slab of points (default 1 m)")
+    p.add_argument("--min-coverage", type=float, default=0.5, metavar="F",
+                   help="fraction of the design perimeter a station must measure to count in "
+                        "the median area error (default 0.5)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder")
     p.add_argument("--max-images", type=int, default=None, metavar="N",
                    help="use at most N selected images (the first N of the selected chain)")
@@ -96,6 +99,8 @@ def reconstruct(args: argparse.Namespace) -> int:
         return _fail("reconstruct", f"--threshold must be in (0, 1), got {args.threshold}")
     if args.station_spacing <= 0:
         return _fail("reconstruct", "--station-spacing must be positive")
+    if not 0.0 <= args.min_coverage <= 1.0:
+        return _fail("reconstruct", "--min-coverage must be within 0..1")
     if not args.section_width > 0:
         return _fail("reconstruct", "--section-width must be positive")
     if args.max_images is not None and args.max_images < 2:
@@ -111,6 +116,7 @@ def reconstruct(args: argparse.Namespace) -> int:
         p / "reconstruction" if p.is_dir() else p.with_name(p.stem + "_reconstruction"))
     opt = PipelineOptions(threshold=args.threshold, station_spacing=args.station_spacing,
                           section_width_m=args.section_width,
+                          min_section_coverage=args.min_coverage,
                           max_images=args.max_images, progress=progress)
     try:
         rep = run_pipeline(run, out, opt)

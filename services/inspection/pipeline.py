@@ -537,7 +537,9 @@ class PipelineOptions:
     ``None``: all); ``section_width_m``: thickness of each station's slab of points [m] (1 m:
     ~20 dense points per 1-degree bin at 5 cm voxels; 0.5 m gave 0.24 % instead of 0.18 %
     median |area error| on the demo flight); ``prior_sigma_m``: std of the position priors;
-    ``min_section_coverage``: stations below it are left out of the area-error median;
+    ``min_section_coverage``: stations below it are left out of the area-error median (0.5: a
+    station with less than half of its perimeter measured is mostly the design's area; at 0.3
+    the demo's first station, 32 % covered, counted with +0.48 %);
     ``dense_scale`` / ``dense_planes``: dense matching image scale / depth planes;
     ``n_gt_samples``: ground-truth surface samples;
     ``image_window``: pairs compared by the image-based fallback selection;
@@ -549,7 +551,7 @@ class PipelineOptions:
     section_width_m: float = 1.0
     max_images: int | None = None
     prior_sigma_m: float = 0.1
-    min_section_coverage: float = 0.3
+    min_section_coverage: float = 0.5
     dense_scale: float = 0.5
     dense_planes: int = 96
     n_gt_samples: int = 100_000

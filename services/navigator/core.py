@@ -734,8 +734,17 @@ def slab_centres(
     if shifted:  # a branch's section does not hold the vehicle: centre it on the branch
         ys = ys - origin.astype(f32)[ks]
     poly = params.centring is CentringMode.POLYGON_CENTROID
-    pcen, coverage, counts = _polygon_centroids(ys, zs, ks, n, params.n_angle_bins, True, s)
-    cen = pcen if poly else _sector_means(ys, zs, ks, n, params.min_sector_points, s)
+    pcen, coverage, counts = _polygon_centroids(ys, zs, ks, n, params.n_angle_bins, poly, s)
+    if poly:
+        cen = pcen
+    else:
+        cen = _sector_means(ys, zs, ks, n, params.min_sector_points, s)
+        # the axis offset still wants polygon centroids: every 4th point is plenty for them
+        # (thousands per slab) and keeps the step within its budget
+        pcen, _, _ = _polygon_centroids(np.ascontiguousarray(ys[::4]),
+                                        np.ascontiguousarray(zs[::4]),
+                                        np.ascontiguousarray(ks[::4]), n, params.n_angle_bins,
+                                        True, None)
     enough = (coverage >= params.min_slab_coverage) & (counts >= params.min_sector_points)
     valid = np.isfinite(cen).all(axis=1) & enough
     pvalid = np.isfinite(pcen).all(axis=1) & enough

@@ -92,7 +92,9 @@ def synth(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SynthRun]:
         p.disconnect(physicsClientId=cid)
     (folder / "config.json").write_text(json.dumps(CONFIG))
     out = folder / "recon"
-    rc = main(["reconstruct", str(folder), "--out", str(out), "--no-progress"])
+    # a short synthetic sequence sees few stations from all sides: count those 30 % covered
+    rc = main(["reconstruct", str(folder), "--out", str(out), "--no-progress",
+               "--min-coverage", "0.3"])
     report = json.loads((out / "report.json").read_text()) if rc == 0 else {}
     yield SynthRun(folder, np.array(ts), out, rc, report)
 
