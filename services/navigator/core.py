@@ -744,7 +744,7 @@ def slab_centres(
         pcen, _, _ = _polygon_centroids(np.ascontiguousarray(ys[::4]),
                                         np.ascontiguousarray(zs[::4]),
                                         np.ascontiguousarray(ks[::4]), n, params.n_angle_bins,
-                                        True, None)
+                                        True, s)
     enough = (coverage >= params.min_slab_coverage) & (counts >= params.min_sector_points)
     valid = np.isfinite(cen).all(axis=1) & enough
     pvalid = np.isfinite(pcen).all(axis=1) & enough
