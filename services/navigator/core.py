@@ -414,12 +414,14 @@ def _polygon_centroids(
     n_bins: int,
     centroids: bool = True,
     scratch: _Scratch | None = None,
+    centroid_stride: int = 1,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.int64]]:
     """Per slab: centroid ``(S, 2)`` of the angle-binned polygon (relative to the origin of
     ``y, z``; NaN when ``centroids`` is False), coverage ``(S,)`` (fraction of angle bins
     hit) and point counts ``(S,)``. ``y, z (K,)`` float32/64, ``slab (K,)`` int64 in
     ``[0, n_slabs)``. Vectorised over points and slabs: one ``arctan2`` and three ``bincount``
-    passes, then ``(S, n_bins)`` arrays."""
+    passes, then ``(S, n_bins)`` arrays. ``centroid_stride`` > 1 computes the centroids from
+    every ``centroid_stride``-th point only (coverage and counts still use all)."""
     s = scratch or _Scratch()
     nk = len(y)
     theta = np.arctan2(z, y, out=s.get("theta", nk, y.dtype.type))
@@ -435,6 +437,14 @@ def _polygon_centroids(
     hit = cnt > 0
     if not centroids:
         return np.full((n_slabs, 2), np.nan), hit.mean(axis=1), cnt.sum(axis=1)
+    counts = cnt.sum(axis=1)
+    cover = hit.mean(axis=1)
+    if centroid_stride > 1:
+        idx = np.ascontiguousarray(idx[::centroid_stride])
+        y, z = y[::centroid_stride], z[::centroid_stride]
+        nk = len(idx)
+        cnt = np.bincount(idx, minlength=m).reshape(n_slabs, n_bins)
+        hit = cnt > 0
     y64 = s.get("y64", nk)
     z64 = s.get("z64", nk)
     np.copyto(y64, y)
@@ -465,7 +475,7 @@ def _polygon_centroids(
     bad = (hit.sum(axis=1) < 3) | ~(np.abs(a) > 1e-9)
     cy[bad] = np.nan
     cz[bad] = np.nan
-    return np.column_stack([cy, cz]), hit.mean(axis=1), cnt.sum(axis=1)
+    return np.column_stack([cy, cz]), cover, counts
 
 
 def _sector_means(
@@ -734,17 +744,11 @@ def slab_centres(
     if shifted:  # a branch's section does not hold the vehicle: centre it on the branch
         ys = ys - origin.astype(f32)[ks]
     poly = params.centring is CentringMode.POLYGON_CENTROID
-    pcen, coverage, counts = _polygon_centroids(ys, zs, ks, n, params.n_angle_bins, poly, s)
-    if poly:
-        cen = pcen
-    else:
-        cen = _sector_means(ys, zs, ks, n, params.min_sector_points, s)
-        # the axis offset still wants polygon centroids: every 4th point is plenty for them
-        # (thousands per slab) and keeps the step within its budget
-        pcen, _, _ = _polygon_centroids(np.ascontiguousarray(ys[::4]),
-                                        np.ascontiguousarray(zs[::4]),
-                                        np.ascontiguousarray(ks[::4]), n, params.n_angle_bins,
-                                        True, s)
+    # the axis offset wants polygon centroids in either mode; with Eq. 1 every 4th point is
+    # plenty for them (thousands per slab) and keeps the step within its budget
+    pcen, coverage, counts = _polygon_centroids(ys, zs, ks, n, params.n_angle_bins, True, s,
+                                                1 if poly else 4)
+    cen = pcen if poly else _sector_means(ys, zs, ks, n, params.min_sector_points, s)
     enough = (coverage >= params.min_slab_coverage) & (counts >= params.min_sector_points)
     valid = np.isfinite(cen).all(axis=1) & enough
     pvalid = np.isfinite(pcen).all(axis=1) & enough
