@@ -496,13 +496,17 @@ def _sector_means(
     """
     s = scratch or _Scratch()
     nk = len(y)
+    # cell 3 (sign y + 1) + (sign z + 1) in int8 from comparisons: ~5x faster than np.sign and
+    # a float -> int cast (the step's budget)
+    gy = np.greater(y, 0, out=s.get("gy", nk, np.bool_)).view(np.int8)
+    cell = np.subtract(gy, np.less(y, 0, out=s.get("ly", nk, np.bool_)).view(np.int8),
+                       out=s.get("cell", nk, np.int8))
+    cell *= np.int8(3)
+    cell += np.greater(z, 0, out=s.get("gz", nk, np.bool_)).view(np.int8)
+    cell -= np.less(z, 0, out=s.get("lz", nk, np.bool_)).view(np.int8)
+    cell += np.int8(4)
     q = np.multiply(slab, 9, out=s.get("q", nk, np.int64))
-    t = np.sign(y, out=s.get("qt", nk, y.dtype.type))
-    t += 1
-    t *= 3
-    t += np.sign(z, out=s.get("qt2", nk, y.dtype.type))
-    t += 1
-    np.add(q, t, out=q, casting="unsafe")
+    q += cell
     y64 = s.get("y64", nk)
     z64 = s.get("z64", nk)
     np.copyto(y64, y)
