@@ -35,6 +35,16 @@ def quat_mul(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
     ])
 
 
+def quat_from_rotvec(w: ArrayLike) -> NDArray[np.float64]:
+    """Quaternion of the rotation vector ``w (3,)`` (axis times angle [rad]); identity at 0."""
+    v = np.asarray(w, dtype=np.float64).reshape(3)
+    th = math.sqrt(float(v @ v))
+    if th < 1e-12:
+        return np.array([0.0, 0.0, 0.0, 1.0])
+    a = v * (math.sin(0.5 * th) / th)
+    return np.array([a[0], a[1], a[2], math.cos(0.5 * th)])
+
+
 def quat_conj(q: ArrayLike) -> NDArray[np.float64]:
     """Conjugate (the inverse of a unit quaternion)."""
     q = np.asarray(q, dtype=np.float64)

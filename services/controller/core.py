@@ -42,6 +42,7 @@ import bisect
 import collections
 import contextlib
 import math
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +54,7 @@ from osqp.interface import SolverStatus
 from messages.control import AttitudeRateThrust
 from messages.navigation import Reference
 from messages.rotation import matrix_to_quat as rotmat_to_quat
-from messages.rotation import quat_mul
+from messages.rotation import quat_from_rotvec, quat_mul
 from messages.rotation import quat_to_matrix as quat_to_rotmat
 from messages.state import StateEstimate
 from sim.airframe import GRAVITY_MPS2, AirframeParams
@@ -490,6 +491,20 @@ class MpcController:
         self._hist.append((t_ns, self._a_thrust.copy(), u_applied.copy(), rates.copy()))
         self._hist_t.append(t_ns)
 
+    def _entry_at(self, t_ns: int) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        """The history entry of the latest tick at or before ``t_ns`` (the oldest before it)."""
+        i = bisect.bisect_right(self._hist_t, t_ns) - 1
+        return self._hist[max(i, 0)]
+
+    def _steps(self, t_from: int, t_to: int) -> Iterator[tuple[int, int]]:
+        """``(t, dt_ns)`` from ``t_from`` to ``t_to`` [ns] in steps of at most one period."""
+        step = round(self.p.dt_s * 1e9)
+        t = t_from
+        while t < t_to:
+            dt_ns = min(step, t_to - t)
+            yield t, dt_ns
+            t += dt_ns
+
     def _predict_attitude(self, q: np.ndarray, t_from: int, t_to: int) -> np.ndarray:
         """Attitude ``q`` (x, y, z, w) at ``t_from`` carried to ``t_to`` with the body rates
         commanded meanwhile (the flight controller's rate loop follows them within a few
@@ -497,30 +512,19 @@ class MpcController:
         its delay matters as much as the position's."""
         if t_to <= t_from or not self._hist:
             return q
-        step = round(self.p.dt_s * 1e9)
-        t = t_from
-        while t < t_to:
-            dt_ns = min(step, t_to - t)
-            i = bisect.bisect_right(self._hist_t, t) - 1
-            w = self._hist[max(i, 0)][3]
-            ang = float(np.linalg.norm(w)) * dt_ns * 1e-9
-            if ang > 1e-12:
-                ax = w / np.linalg.norm(w) * math.sin(0.5 * ang)
-                q = quat_mul(q, (ax[0], ax[1], ax[2], math.cos(0.5 * ang)))
-            t += dt_ns
+        for t, dt_ns in self._steps(t_from, t_to):
+            q = quat_mul(q, quat_from_rotvec(self._entry_at(t)[3] * (dt_ns * 1e-9)))
         return q / np.linalg.norm(q)
 
     def _accel_at(self, t_ns: int, commanded: bool) -> np.ndarray:
         """The acceleration acting at ``t_ns`` from the tick history: the thrust acceleration at
         the attitude of the latest tick at or before it (``commanded``: the command of the
         latest tick at or before ``t_ns - actuation_delay_s``), plus the disturbance."""
-        h = self._hist
-        if not h:
+        if not self._hist:
             return self._d_hat.copy()
         if commanded:
             t_ns -= round(self.p.actuation_delay_s * 1e9)
-        i = bisect.bisect_right(self._hist_t, t_ns) - 1
-        entry = h[max(i, 0)]
+        entry = self._entry_at(t_ns)
         return (entry[2] if commanded else entry[1]) + self._d_hat
 
     def _predict(self, x: np.ndarray, t_from: int, t_to: int, commanded: bool) -> np.ndarray:
@@ -529,15 +533,11 @@ class MpcController:
         if t_to <= t_from:
             return x
         pos, vel = x[:3].copy(), x[3:].copy()
-        step = round(self.p.dt_s * 1e9)
-        t = t_from
-        while t < t_to:
-            dt_ns = min(step, t_to - t)
+        for t, dt_ns in self._steps(t_from, t_to):
             a = self._accel_at(t, commanded)
             dt = dt_ns * 1e-9
             pos += vel * dt + 0.5 * a * dt * dt
             vel += a * dt
-            t += dt_ns
         return np.hstack([pos, vel])
 
     def _update_disturbance(self, t_est_ns: int, x_est: np.ndarray) -> None:

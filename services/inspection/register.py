@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from messages.rotation import quat_from_rotvec, quat_to_matrix
+
 __all__ = ["Similarity", "estimate_normals", "register_similarity"]
 
 
@@ -73,15 +75,6 @@ def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
     return vecs[:, :, 0]
 
 
-def _rotvec_to_matrix(w: NDArray[np.float64]) -> NDArray[np.float64]:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(th) * kx + (1 - math.cos(th)) * kx @ kx
-
-
 def register_similarity(
     source: ArrayLike,
     target: ArrayLike,
@@ -127,7 +120,7 @@ def register_similarity(
         a = np.column_stack([np.cross(u, n), n, np.einsum("ij,ij->i", n, u)])
         sol, *_ = np.linalg.lstsq(a, -res, rcond=None)
         w, dt, ds = sol[:3], sol[3:6], float(sol[6])
-        dr = _rotvec_to_matrix(w)
+        dr = quat_to_matrix(quat_from_rotvec(w))
         # compose: x'' = (1 + ds) dR (x' - c) + c + dt
         s, r, t = s * (1.0 + ds), dr @ r, (1.0 + ds) * dr @ t + dt
         rms, pairs = float(np.sqrt(np.mean(res**2))), len(res)
