@@ -287,11 +287,9 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
                + msg.offset_up_m * np.array([0.0, 0.0, 1.0])
                + p_now - np.asarray(msg.pos_w_m, dtype=np.float64))
         s, _ = design.centreline.world_to_section(p_now[None, :])
-        origin, rot = design.centreline.frame(float(s[0]))
+        _, rot = design.centreline.frame(float(s[0]))
         left_w, up_w = rot[:, 1], rot[:, 2]
-        c = (design.profiles.centroid_at(s)[0] if design.profiles is not None
-             else np.zeros(2))
-        axis_point = origin + c[0] * left_w + c[1] * up_w
+        axis_point = design.axis_point(float(s[0]))
         var = np.array([msg.std_left_m, msg.std_up_m]) ** 2 + cfg.design_std_m ** 2
         ok, _ = core.update_axis_offset(core.t_ns, (float(left_w @ d_w), float(up_w @ d_w)),
                                         np.diag(var), axis_point, left_w, up_w)
