@@ -688,7 +688,7 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                     "dense", "no dense point survived the filters (too little texture or "
                              "parallax between the registered images)")
         # -------------------------------------------------------------- LiDAR
-        lidar_sections, registration, dense_prior = [], None, None
+        lidar_sections, dense_prior, scaled_ply = [], None, None
         with st.stage("lidar"):
             lidar_pts = lidar_world_cloud(run) if tunnel is not None else np.zeros((0, 3))
             if len(lidar_pts):
@@ -701,8 +701,8 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                 else:
                     dense_prior = dense.points
                     dense = dataclasses.replace(dense, points=registration.apply(dense.points))
-                    write_point_cloud_ply(out / "dense_lidar_scaled.ply", dense.points,
-                                          rgb=dense.colors)
+                    scaled_ply = write_point_cloud_ply(out / "dense_lidar_scaled.ply",
+                                                       dense.points, rgb=dense.colors)
                     rep["lidar_registration"] = {"status": "registered",
                                                  **registration.to_dict()}
         # -------------------------------------------------------------- sections
@@ -746,6 +746,7 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
             rep.update(_report_dict(run, sel, chosen, res, dense, sections, lidar_sections,
                                     design_area, gt_dense, gt_sparse, ties, conf, cent, opt,
                                     flown, sections_prior))
+            rep["exports"]["dense_lidar_scaled_ply"] = str(scaled_ply) if scaled_ply else None
             rep["timings_s"] = {**st.timings, "sfm_steps": res.timings_s}
             figs = {"centring": cent, "centring_sfm": cent_sfm, "sections": sections,
                     "lidar_sections": lidar_sections, "confidence": conf, "ties": ties,
@@ -868,8 +869,6 @@ def _report_dict(run, sel, chosen, res, dense, sections, lidar_sections, design_
         },
         "exports": {"colmap_model": str(res.model_dir), "sparse_ply": str(res.sparse_ply),
                     "dense_ply": str(dense.ply) if dense.ply else None,
-                    "dense_lidar_scaled_ply": (str(Path(dense.ply).with_name(
-                        "dense_lidar_scaled.ply")) if dense.ply and sections_prior else None),
                     "database": str(res.database_path)},
     }
     return out
