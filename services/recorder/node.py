@@ -75,16 +75,12 @@ class RecorderConfig:
     def __post_init__(self) -> None:
         if not self.topics:
             raise ValueError("topics must name at least one key expression")
-        for t in self.topics:
+        for what, t in [("", t) for t in self.topics] + [("throttle: ", th.topic)
+                                                         for th in self.throttle]:
             try:
                 zenoh.KeyExpr(f"adit/v/{t}")
             except zenoh.ZError as exc:
-                raise ValueError(f"invalid key expression {t!r}: {exc}") from None
-        for th in self.throttle:
-            try:
-                zenoh.KeyExpr(f"adit/v/{th.topic}")
-            except zenoh.ZError as exc:
-                raise ValueError(f"throttle: invalid key expression {th.topic!r}: {exc}") from None
+                raise ValueError(f"{what}invalid key expression {t!r}: {exc}") from None
         if not self.name or "/" in self.name:
             raise ValueError("name must be a plain file name stem")
         if self.split_size_mb < 0 or self.split_duration_s < 0:
@@ -143,10 +139,9 @@ class Recorder(Service[RecorderConfig]):
         # each subscription on its own thread, so the order *across* subscriptions is the order
         # in which they reach the executor; per key it is always the publish order.
         self._exprs = [zenoh.KeyExpr(e) for e in exprs]
-        self._owner: dict[str, int] = {}
         self._throttle = [(zenoh.KeyExpr(self.bus.key_expr(th.topic)), th.keep_every)
                           for th in cfg.throttle]
-        self._every: dict[str, int] = {}  # key -> keep every (1: all)
+        self._route: dict[str, tuple[int | None, int]] = {}  # key -> (owner, keep every)
         self._seen: dict[str, int] = {}
         for i, expr in enumerate(exprs):
             self.subscribe_raw("record", expr, lambda s, i=i: self._on_sample(s, i),
@@ -154,27 +149,28 @@ class Recorder(Service[RecorderConfig]):
         self.timer(cfg.flush_interval_s / 5, self._tick, clock=ClockSource.WALL, name="flush")
         self.log.info(f"recording {', '.join(exprs)} to {self.core.path}")
 
+    def _route_of(self, key: str) -> tuple[int | None, int]:
+        """Per key, once: the subscription that records it (the first expression matching it;
+        None: any, with a single expression) and its throttle (1: keep every sample)."""
+        route = self._route.get(key)
+        if route is None:
+            k = zenoh.KeyExpr(key)
+            owner = (next((j for j, e in enumerate(self._exprs) if e.intersects(k)), None)
+                     if len(self._exprs) > 1 else None)
+            every = next((n for e, n in self._throttle if e.intersects(k)), 1)
+            route = self._route[key] = (owner, every)
+        return route
+
     def _on_sample(self, sample: RawSample, sub: int) -> None:
-        if len(self._exprs) > 1:
-            owner = self._owner.get(sample.key)
-            if owner is None:
-                k = zenoh.KeyExpr(sample.key)
-                owner = self._owner[sample.key] = next(
-                    (j for j, e in enumerate(self._exprs) if e.intersects(k)), sub)
-            if owner != sub:
+        owner, every = self._route_of(sample.key)
+        if owner is not None and owner != sub:
+            return
+        if every > 1:
+            n = self._seen.get(sample.key, 0)
+            self._seen[sample.key] = n + 1
+            if n % every:
+                self.counters["throttled"] += 1
                 return
-        if self._throttle:
-            every = self._every.get(sample.key)
-            if every is None:
-                k = zenoh.KeyExpr(sample.key)
-                every = self._every[sample.key] = next(
-                    (n for e, n in self._throttle if e.intersects(k)), 1)
-            if every > 1:
-                n = self._seen.get(sample.key, 0)
-                self._seen[sample.key] = n + 1
-                if n % every:
-                    self.counters["throttled"] += 1
-                    return
         t = max(time.time_ns(), self._last_ns)
         self._last_ns = t
         files = len(self.core.files)
