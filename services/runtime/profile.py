@@ -8,6 +8,7 @@ dependency on a service that is not in the profile, or a dependency cycle is rep
 Layout::
 
     [profile]     name, description
+    [deploy]      instance: several stacks on one computer (services.runtime.instance)
     [bus]         mode, vehicle, hub, hub_role, listen, connect    (services.bus.BusConfig)
     [clock]       source = "wall" | "sim"
     [supervisor]  startup_deadline_s, heartbeat_timeout_s, stop_grace_s, ...
@@ -50,7 +51,14 @@ from domain.vehicle import VehicleSpec
 from domain.world import WorldSpec
 from services.runtime.bus import BusConfig, HubRole
 from services.runtime.clock import ClockSource
-from services.runtime.config import ConfigError, SourceText, build_config, config_to_dict
+from services.runtime.config import (
+    ConfigError,
+    KeyedValueError,
+    SourceText,
+    build_config,
+    config_to_dict,
+)
+from services.runtime.instance import MAX_INSTANCE, offset_config, offset_endpoint
 from services.runtime.registry import ServiceKindError, resolve_kind
 
 
@@ -85,6 +93,22 @@ class ProfileMeta:
 
 
 @dataclass(frozen=True)
+class DeployConfig:
+    """``[deploy]``: where this stack sits among others on the same computer.
+
+    ``instance`` (0..39, ``--instance N``, ``--set deploy.instance=N``): every port of the
+    profile (the bus hub, fixed listen ports, every ``Port`` parameter: MAVLink, Foxglove) is
+    instance 0's and moves by ``N`` (:mod:`services.runtime.instance` states the rule), so
+    stacks with different instances run side by side."""
+
+    instance: int = 0
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.instance <= MAX_INSTANCE:
+            raise KeyedValueError("instance", f"must be 0..{MAX_INSTANCE}, got {self.instance}")
+
+
+@dataclass(frozen=True)
 class ClockConfig:
     source: ClockSource = ClockSource.WALL
 
@@ -103,6 +127,10 @@ class SupervisorConfig:
     """How often the terminal status table is redrawn (0: never)."""
     run_root: str = "recordings"
     """Run folders are created here: ``<run_root>/<profile>-<UTC time>/``."""
+    standby: bool = False
+    """Keep a warm spare process per restartable service (imports done, profile loaded,
+    waiting): a restart activates it instead of starting Python (the restart-to-ready time
+    drops from seconds to ~0.1-0.3 s), and a new spare starts once the stack is settled."""
 
 
 @dataclass(frozen=True)
@@ -148,6 +176,9 @@ class Profile:
     """The ``[world]`` section: the tunnel (defaults when the profile has none)."""
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
     """The ``[vehicle]`` section: airframe and sensor mounts (defaults when absent)."""
+    deploy: DeployConfig = field(default_factory=DeployConfig)
+    """The ``[deploy]`` section: the instance number (its port offset is already applied to
+    ``bus`` and every service's ``config``)."""
 
     def service(self, name: str) -> ServiceSpec:
         try:
@@ -160,6 +191,7 @@ class Profile:
         """The resolved configuration tree (defaults filled in), for recording."""
         return {
             "profile": config_to_dict(self.meta),
+            "deploy": config_to_dict(self.deploy),
             "bus": config_to_dict(self.bus),
             "clock": config_to_dict(self.clock),
             "supervisor": config_to_dict(self.supervisor),
@@ -175,7 +207,7 @@ class Profile:
         }
 
 
-_TOP_KEYS = {"profile", "bus", "clock", "supervisor", "world", "vehicle", "services"}
+_TOP_KEYS = {"profile", "deploy", "bus", "clock", "supervisor", "world", "vehicle", "services"}
 
 SHARED_SECTIONS: Mapping[type, str] = types.MappingProxyType(
     {WorldSpec: "world", VehicleSpec: "vehicle"})
@@ -259,7 +291,12 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None, *
         return build_config(cls, table, source=src, prefix=name, check_files=check_files)
 
     meta = section("profile", ProfileMeta)
+    deploy = section("deploy", DeployConfig)
+    instance = deploy.instance
     bus = section("bus", BusConfig)
+    if instance:  # the one place ports move (services.runtime.instance)
+        bus = dataclasses.replace(bus, hub=offset_endpoint(bus.hub, instance),
+                                  listen=tuple(offset_endpoint(e, instance) for e in bus.listen))
     clock = section("clock", ClockConfig)
     sup = section("supervisor", SupervisorConfig)
     world = section("world", WorldSpec)
@@ -307,6 +344,11 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None, *
                 raise ConfigError(f"{exc} (as {st.kind} {name!r} needs it)", path,
                                   src.line_of(key) if key.split(".")[0] in data else None,
                                   key) from None
+        try:
+            config = offset_config(config, instance)
+        except ValueError as exc:
+            raise ConfigError(str(exc), path, src.line_of("deploy.instance"),
+                              "deploy.instance") from None
         roles = set(cls.inputs) | set(cls.outputs)
         for role in st.topics:
             if role not in roles:
@@ -333,7 +375,7 @@ def load_profile(path: str | Path, overrides: Mapping[str, Any] | None = None, *
     return Profile(path=path, meta=meta, bus=bus, clock=clock, supervisor=sup,
                    services=types.MappingProxyType({n: specs[n] for n in ordered}), text=text,
                    overrides=types.MappingProxyType(dict(overrides or {})), world=world,
-                   vehicle=vehicle)
+                   vehicle=vehicle, deploy=deploy)
 
 
 def _dependency_order(specs: Mapping[str, ServiceSpec], path: Path, src: SourceText) -> list[str]:

@@ -23,6 +23,15 @@ def _profile_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a profile value, e.g. services.talker.params.rate_hz=20 "
                         "(value parsed as TOML; repeatable)")
+    add_instance_arg(p)
+
+
+def add_instance_arg(p: argparse.ArgumentParser) -> None:
+    """``--instance N``: ``--set deploy.instance=N`` (services.runtime.instance)."""
+    p.add_argument("--instance", "-i", type=int, default=None, metavar="N",
+                   help="run as instance N (0..39): every port of the profile + N, as PX4 "
+                        "SITL's -i, so several stacks run on one computer (default: the "
+                        "profile's [deploy] instance, 0)")
 
 
 def _launch_args(p: argparse.ArgumentParser) -> None:

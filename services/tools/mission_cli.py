@@ -2,7 +2,7 @@
 
 ``adit mission --world highway|mine|FILE [--length M] [--mode lockstep|fast|realtime]
 [--centring algorithm1|polygon] [--method adit|paper] [--timeout S] [--camera] [--ideal]
-[--profile P] [--run-dir DIR] [--no-status] [--set K=V]``
+[--profile P] [--run-dir DIR] [--no-status] [--instance N] [--set K=V]``
 
 ``--method paper`` flies ``deploy/paper.toml`` (the paper's Algorithm 1 as published and its
 camera settings; ``adit``: ``deploy/mission.toml``, the default); ``--profile`` names another.
@@ -20,7 +20,9 @@ mission status on the bus and stops the stack once the mission is LANDED or ABOR
 reconstruct RUN`` compares against it), reads the recording (:mod:`services.tools.evaluate`),
 prints the summary and writes ``summary.json``
 (:class:`~services.tools.evaluate.MissionSummary`, whose docstring lists the keys) into the run
-folder. Exit status 0 when the drone landed, 1 otherwise, 2 for a profile error.
+folder. ``--instance N`` moves every port of the stack by N
+(:mod:`services.runtime.instance`), so missions with different instances fly at the same time.
+Exit status 0 when the drone landed, 1 otherwise, 2 for a profile error.
 """
 
 from __future__ import annotations
@@ -33,7 +35,9 @@ from pathlib import Path
 from typing import Any
 
 from messages.topics import CAMERA_IMAGE
+from services.runtime.instance import instance_overrides
 from services.runtime.profile import Profile, load_profile, parse_override
+from services.tools.cli import add_instance_arg
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "mission.toml"
 PAPER_PROFILE = DEFAULT_PROFILE.with_name("paper.toml")
@@ -69,6 +73,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
                    help="base profile (default: the --method's, deploy/mission.toml)")
     p.add_argument("--run-dir", default=None, metavar="DIR")
     p.add_argument("--no-status", action="store_true")
+    add_instance_arg(p)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="any other profile override (repeatable)")
 
@@ -86,7 +91,7 @@ def _fields(spec: Any) -> set[str]:
 
 def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dict[str, Any]:
     """The dotted overrides ``adit mission``'s options mean for the profile."""
-    out: dict[str, Any] = {}
+    out: dict[str, Any] = instance_overrides(args)  # --instance N: every port + N
     if args.camera:
         out["services.camera.enabled"] = True
         out["services.camera_recorder.enabled"] = True

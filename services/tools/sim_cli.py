@@ -2,13 +2,14 @@
 
 ``adit sim --world highway|mine|FILE [--length M] [--mode realtime|lockstep|fast]
 [--duration S] [--save-frames DIR] [--ideal] [--profile P] [--run-dir DIR] [--no-status]
-[--set K=V]``
+[--instance N] [--set K=V]``
 
 The world becomes an override of the profile's ``[world]`` and the mode one of every sim
 service that has a ``mode`` parameter (the physics and, once they exist, the sensor nodes),
 then the profile runs under the supervisor exactly like ``adit launch``. ``FILE`` is a tunnel
 mesh (OBJ/PLY). ``--ideal`` turns every sensor error model off (:func:`ideal_overrides`), for
-regression against the ideal sensors.
+regression against the ideal sensors. ``--instance N`` moves every port by N
+(:mod:`services.runtime.instance`), e.g. a MAVSDK client of instance 1 connects on udpin 14541.
 """
 
 from __future__ import annotations
@@ -19,7 +20,9 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from services.runtime.instance import instance_overrides
 from services.runtime.profile import load_profile, parse_override
+from services.tools.cli import add_instance_arg
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "sim.toml"
 
@@ -41,6 +44,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--profile", default=str(DEFAULT_PROFILE), help="base profile")
     p.add_argument("--run-dir", default=None, metavar="DIR")
     p.add_argument("--no-status", action="store_true")
+    add_instance_arg(p)
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="any other profile override (repeatable)")
 
@@ -71,6 +75,7 @@ def sim_overrides(args: argparse.Namespace, profile_path: str | Path) -> dict[st
             raise SystemExit(f"adit sim: world {args.world!r}: not highway, mine or a file")
         world = {"kind": "file", "mesh_path": str(mesh.resolve())}
     out: dict[str, Any] = {f"world.{k}": v for k, v in world.items()}  # the one [world]
+    out.update(instance_overrides(args))  # --instance N: every port + N
     for name, spec in base.services.items():
         fields = {f.name for f in dataclasses.fields(spec.config)}
         if "mode" in fields and args.mode is not None:

@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from domain.vehicle import VehicleSpec
 from messages.sim import MotorCommand, SimTruth
 from messages.topics import SIM_MOTORS, SIM_TRUTH
+from services.runtime.instance import Port
 from services.runtime.service import Service
 from sim.fcu.control import ControlParams, FlightController
 from sim.fcu.gnss import GnssParams, GnssReceiver, OpenSky, PortalSky
@@ -50,11 +51,12 @@ class FcuNodeConfig:
     auto_takeoff_at_s: float = 0.2
     network: bool = True
     host: str = "127.0.0.1"
-    api_remote_port: int = 14540
-    api_bind_port: int = 14580
+    # Port: instance N of the profile adds N ([deploy] instance, services.runtime.instance)
+    api_remote_port: Port = 14540
+    api_bind_port: Port = 14580
     """0: any free port."""
-    nuc_bind_port: int = 14280
-    nuc_remote_port: int = 14030
+    nuc_bind_port: Port = 14280
+    nuc_remote_port: Port = 14030
     """0: wait for the NUC to talk first."""
     tick_hz: float = 250.0
     """Control period of the first tick (later ones use the truth's time step)."""

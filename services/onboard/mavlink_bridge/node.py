@@ -69,6 +69,7 @@ from services.onboard.mavlink_bridge.endpoint import (
 )
 from services.runtime.bus import reply
 from services.runtime.clock import ClockSource
+from services.runtime.instance import Port
 from services.runtime.service import Service
 
 MAV = mavlink
@@ -92,11 +93,13 @@ class MavlinkBridgeNodeConfig:
 
     link: LinkKind = LinkKind.UDP
     udp_bind_host: str = "0.0.0.0"
-    udp_bind_port: int = 14030
-    """Local UDP port the FCU sends to (PX4 SITL's onboard link: 14030)."""
+    udp_bind_port: Port = 14030
+    """Local UDP port the FCU sends to (PX4 SITL's onboard link: 14030; instance N of the
+    profile adds N, as PX4's ``-i N``: :mod:`services.runtime.instance`)."""
     udp_remote_host: str = "127.0.0.1"
-    udp_remote_port: int = 14280
-    """The FCU's UDP port (PX4 SITL's onboard link: 14280); 0: answer the last sender."""
+    udp_remote_port: Port = 14280
+    """The FCU's UDP port (PX4 SITL's onboard link: 14280, + the instance); 0: answer the last
+    sender."""
     serial_device: str = "/dev/ttyTHS1"
     serial_baud: int = 921600
     endpoint: str = ""

@@ -62,6 +62,7 @@ from services.runtime.clock import ClockSource
 from services.runtime.foxglove.core import ChannelTable, Item, Outbox
 from services.runtime.foxglove.derive import VIZ, DeriveConfig, Derived, SceneDeriver
 from services.runtime.foxglove.scene import TunnelGeometry, mesh_name, tunnel_of_profile
+from services.runtime.instance import Port
 from services.runtime.recorder.core import ChannelSpec
 from services.runtime.service import Service
 
@@ -74,8 +75,9 @@ class FoxgloveBridgeConfig:
     """Key expressions to bridge, relative to ``adit/<vehicle>/``."""
     host: str = "127.0.0.1"
     """Interface to serve on (``0.0.0.0`` to reach it from a ground station)."""
-    port: int = 8765
-    """WebSocket port (0: any free port; the node's ``port`` tells which)."""
+    port: Port = 8765
+    """WebSocket port (0: any free port; the node's ``port`` tells which; instance N of the
+    profile adds N: :mod:`services.runtime.instance`)."""
     queue_depth: int = 32
     """Samples waiting per channel for the sender; beyond it the oldest is dropped (32: the
     IMU's 250 Hz rides out a 0.1 s stall; at most 16 MB of waiting full-size LiDAR scans)."""

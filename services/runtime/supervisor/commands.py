@@ -25,11 +25,14 @@ from pathlib import Path
 from typing import Any
 
 from services.runtime.config import ConfigError, SourceText
+from services.runtime.instance import instance_overrides
 from services.runtime.profile import Profile, load_profile, parse_override
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    return dict(parse_override(text) for text in getattr(args, "overrides", []) or [])
+    out = instance_overrides(args)
+    out.update(parse_override(text) for text in getattr(args, "overrides", []) or [])
+    return out
 
 
 def launch(args: argparse.Namespace) -> int:
@@ -89,12 +92,50 @@ def check(args: argparse.Namespace) -> int:
     return status
 
 
+FULL_PROFILE_KINDS = frozenset({"recorder", "foxglove_bridge"})
+"""Service kinds that read the whole profile (the recorder writes every service's resolved
+configuration into each file): they load it whole."""
+
+
+def lean_overrides(path: str | Path, name: str, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``overrides`` plus ``services.<other>.enabled = false`` for every other service of the
+    profile, so that loading it imports and validates service ``name``'s class only.
+
+    A per-service daemon needs nothing of the others, and resolving every kind imports the
+    whole stack (the simulator's pybullet and cv2, the EKF's scipy, the MPC's osqp): ~1.2 s of
+    CPU at every start and restart on this machine, for a profile the supervisor (or
+    ``adit check``) has already validated whole. Left as it is (the whole profile loads) when
+    the TOML does not parse (the load names the error), when ``name`` is not one of its
+    services, when the service's kind reads the whole profile (:data:`FULL_PROFILE_KINDS`),
+    and when the bus's access control is on (its list is derived from every service's
+    wiring)."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError):
+        return overrides
+    services = data.get("services")
+    if not isinstance(services, dict) or not isinstance(services.get(name), dict):
+        return overrides
+    kind = overrides.get(f"services.{name}.kind", services[name].get("kind"))
+    bus = data.get("bus") if isinstance(data.get("bus"), dict) else {}
+    tls = bus.get("tls") if isinstance(bus.get("tls"), dict) else {}
+    # TLS on (a root CA): the access-control list may be on too; not worth telling apart
+    secured = bool(tls.get("root_ca")) or any(k.startswith("bus.") for k in overrides)
+    if kind in FULL_PROFILE_KINDS or secured:
+        return overrides
+    return {**overrides, **{f"services.{other}.enabled": False for other in services
+                            if other != name}}
+
+
 def service(args: argparse.Namespace) -> int:
     """Exit status: see :mod:`services.runtime.daemon` (78 for a configuration error)."""
     from services.runtime.daemon import report_config_error, run_service
 
+    overrides = _overrides(args)
     try:
-        profile = load_profile(args.profile, _overrides(args))
+        profile = load_profile(args.profile, lean_overrides(args.profile, args.name, overrides))
         profile.service(args.name)  # a ConfigError naming the known services
     except ConfigError as exc:
         return report_config_error(exc, args.name)

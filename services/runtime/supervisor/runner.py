@@ -50,8 +50,13 @@ from messages.system import Heartbeat, LogLine
 from messages.topics import ALIVE_PREFIX, HEALTH_PREFIX, alive_key, health_topic, log_topic
 from services.runtime.bus import Bus, BusError, BusMode, HubRole, RawSample
 from services.runtime.config import EXIT_CONFIG, ConfigError
-from services.runtime.daemon import CONFIG_ERROR_PREFIX, ENV_SUPERVISED, ENV_SUPERVISOR_PID
-from services.runtime.profile import Profile
+from services.runtime.daemon import (
+    CONFIG_ERROR_PREFIX,
+    ENV_STANDBY,
+    ENV_SUPERVISED,
+    ENV_SUPERVISOR_PID,
+)
+from services.runtime.profile import Profile, RestartMode
 from services.runtime.security import SUPERVISOR_IDENTITY, process_bus_config
 from services.runtime.supervisor import core, status
 
@@ -62,6 +67,11 @@ STATUS_FILE_PERIOD_S = 0.25
 STATUS_FILE = "status.json"
 FORCE_DEBOUNCE_S = 0.5
 """A second signal within this time of the first is a double key press, not a second request."""
+STANDBY_SPACING_S = 1.0
+"""``[supervisor] standby``: at most one new standby is started per this many seconds (each
+costs a Python start's CPU), and only while no service is starting or waiting to restart."""
+STANDBY_MAX_FAILURES = 3
+"""A service whose standbys exited on their own this many times gets no more standbys."""
 
 
 def profile_name(profile: Profile) -> str:
@@ -102,14 +112,22 @@ def prepare_run_dir(profile: Profile, run_dir: str | Path | None = None,
                     now: float | None = None) -> Path:
     """Create the run folder (``logs/``, ``profile.toml``, ``config.json``); return its path.
 
-    Default: ``<run_root>/<profile>-<UTC yyyymmdd-hhmmss>/`` (with ``-1``, ``-2``... if taken).
+    Default: ``<run_root>/<profile>-<UTC yyyymmdd-hhmmss>/`` (``<profile>-i<N>-<time>`` for
+    instance N > 0; with ``-1``, ``-2``... if taken: the folder is claimed with an exclusive
+    ``mkdir``, so two stacks started in the same second get one each).
     """
     if run_dir is None:
         stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime(now))
-        base = Path(profile.supervisor.run_root) / f"{profile_name(profile)}-{stamp}"
+        inst = f"-i{profile.deploy.instance}" if profile.deploy.instance else ""
+        base = Path(profile.supervisor.run_root) / f"{profile_name(profile)}{inst}-{stamp}"
+        base.parent.mkdir(parents=True, exist_ok=True)
         path, i = base, 1
-        while path.exists():
-            path, i = base.with_name(f"{base.name}-{i}"), i + 1
+        while True:
+            try:
+                path.mkdir()
+                break
+            except FileExistsError:
+                path, i = base.with_name(f"{base.name}-{i}"), i + 1
     else:
         path = Path(run_dir)
     path = path.resolve()
@@ -224,6 +242,9 @@ class Supervisor:
         self._t0 = 0.0
         self._env: dict[str, str] = {}
         self._hb_codec = _codec.codec_for(Heartbeat)
+        self._standbys: dict[str, _Child] = {}
+        self._standby_failures: dict[str, int] = {}
+        self._next_standby = 0.0
         self._hb_encoding = _codec.zenoh_encoding(self._hb_codec)
 
     # ------------------------------------------------------------------ public
@@ -334,6 +355,7 @@ class Supervisor:
             if stop_at is not None and now >= stop_at and not self.core.stopping:
                 self._apply(self.core.stop(now, f"duration {self.duration_s:g} s reached"))
             self._apply(self.core.tick(now))
+            self._keep_standbys(now)
             if self.core.done:
                 break
             if now >= next_file:
@@ -406,6 +428,11 @@ class Supervisor:
 
     def _spawn(self, name: str) -> list[core.Action]:
         now = time.monotonic()
+        standby = self._activate_standby(name)
+        if standby is not None:
+            self._children[name] = standby
+            self._health.pop(name, None)
+            return self.core.spawned(name, now, standby.proc.pid)
         cmd = self.command(name)
         log = self._logs[name]
         try:
@@ -425,6 +452,83 @@ class Supervisor:
         self._health.pop(name, None)
         return self.core.spawned(name, now, proc.pid)
 
+    # ------------------------------------------------------------------ standbys
+    def _keep_standbys(self, now: float) -> None:
+        """``[supervisor] standby``: one warm spare per running restartable service (see
+        :func:`services.runtime.daemon.wait_for_activation`), started once the stack is
+        settled; all dropped when the stack stops."""
+        for name, sb in list(self._standbys.items()):
+            code = sb.proc.poll()
+            if code is not None:
+                del self._standbys[name]
+                self._standby_failures[name] = self._standby_failures.get(name, 0) + 1
+                self._logs[name].note(f"standby pid {sb.proc.pid} {core.describe_exit(code)}")
+        if not self.profile.supervisor.standby:
+            return
+        if self.core.stopping:
+            self._drop_standbys()
+            return
+        machines = self.core.machines.values()
+        if now < self._next_standby or any(
+                m.state in (core.State.PENDING, core.State.STARTING, core.State.BACKOFF)
+                for m in machines):
+            return
+        for m in machines:
+            if (m.state is core.State.RUNNING and m.name not in self._standbys
+                    and m.restart.policy is not RestartMode.NEVER
+                    and self._standby_failures.get(m.name, 0) < STANDBY_MAX_FAILURES):
+                self._start_standby(m.name)
+                self._next_standby = now + STANDBY_SPACING_S
+                return
+
+    def _start_standby(self, name: str) -> None:
+        cmd = self.command(name)
+        log = self._logs[name]
+        try:
+            proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                    stderr=subprocess.STDOUT, start_new_session=True,
+                                    env={**self._env, ENV_STANDBY: "1"}, close_fds=True)
+        except OSError as exc:
+            self._standby_failures[name] = self._standby_failures.get(name, 0) + 1
+            log.note(f"standby could not start: {exc}")
+            return
+        log.note(f"standby pid {proc.pid} started")
+        assert proc.stdout is not None
+        reader = threading.Thread(target=_pump, args=(proc.stdout, log), name=f"log-{name}",
+                                  daemon=True)
+        reader.start()
+        self._readers = [r for r in self._readers if r.is_alive()]
+        self._readers.append(reader)
+        self._standbys[name] = _Child(name, proc, proc.pid, reader)
+
+    def _activate_standby(self, name: str) -> _Child | None:
+        """The standby of ``name``, told to go on (None: there is none, or it is gone)."""
+        sb = self._standbys.pop(name, None)
+        if sb is None:
+            return None
+        try:
+            if sb.proc.poll() is not None:
+                raise OSError("it exited")
+            assert sb.proc.stdin is not None
+            sb.proc.stdin.write(b"go\n")
+            sb.proc.stdin.flush()
+            sb.proc.stdin.close()
+        except OSError as exc:
+            self._logs[name].note(f"standby pid {sb.proc.pid} unusable ({exc}): a cold start")
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(sb.pgid, signal.SIGKILL)
+            return None
+        self._logs[name].note(f"standby pid {sb.proc.pid} activated")
+        return sb
+
+    def _drop_standbys(self) -> None:
+        for sb in self._standbys.values():
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(sb.pgid, signal.SIGKILL)
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                sb.proc.wait(timeout=5.0)
+        self._standbys.clear()
+
     def _signal(self, name: str, sig: core.Sig) -> None:
         child = self._children.get(name)
         if child is None:
@@ -434,6 +538,7 @@ class Supervisor:
 
     def _kill_all(self) -> None:
         """Last resort on the way out: SIGKILL every process group still there."""
+        self._drop_standbys()
         for child in self._children.values():
             with contextlib.suppress(ProcessLookupError, PermissionError):
                 os.killpg(child.pgid, signal.SIGKILL)
@@ -516,6 +621,8 @@ class Supervisor:
                 "service_state": health.heartbeat.state.value if health else None,
                 "counters": dict(row.counters) if row.counters is not None else None,
                 "note": row.note,
+                "standby_pid": (self._standbys[row.name].proc.pid
+                                if row.name in self._standbys else None),
             }
         path = self.run_dir / STATUS_FILE
         tmp = path.with_suffix(".json.tmp")
