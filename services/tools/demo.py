@@ -8,7 +8,9 @@
 
 The default section is short enough for about 15 minutes on 2 cores; ``--length 200`` flies the
 paper-sized section. ``--diagnostics`` runs the old plumbing check instead (talker -> listener,
-recorded) for machines where the simulator cannot run.
+recorded) for machines where the simulator cannot run. ``--compare`` flies the paper's method and
+adit's on the same world and seeds and writes one comparison report
+(:mod:`services.tools.demo_compare`).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[2]  # services/tools/demo.py -> the repository
 CHATTER = ROOT / "deploy" / "chatter.toml"
+DEFAULT_LENGTH_M = 60.0
 
 # The paper's figures (Sect. 3): the real highway-tunnel flight and its reconstruction.
 PAPER = {
@@ -37,11 +40,16 @@ PAPER = {
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--length", type=float, default=60.0, metavar="M",
-                   help="highway section to fly [m] (default 60; the paper flew 200)")
+    p.add_argument("--length", type=float, default=None, metavar="M",
+                   help="highway section to fly [m] (default 60, 40 with --compare; the paper "
+                        "flew 200)")
     p.add_argument("--run-dir", default=None, metavar="DIR")
     p.add_argument("--timeout", type=float, default=1500.0, metavar="S",
                    help="give up the flight after S seconds of wall time")
+    p.add_argument("--compare", action="store_true",
+                   help="fly the paper's method (deploy/paper.toml) and adit's on the same world "
+                        "and seeds, reconstruct both, write one comparison report (issue 16; "
+                        "--length defaults to 40 m then)")
     p.add_argument("--diagnostics", action="store_true",
                    help="only the plumbing check: talker -> listener under the supervisor")
 
@@ -118,6 +126,15 @@ def demo(args: argparse.Namespace) -> int:
     run_dir = Path(args.run_dir or ROOT / "recordings" / f"demo-{stamp}").resolve()
     if args.diagnostics:
         return _diagnostics(run_dir)
+    if getattr(args, "compare", False):
+        from services.tools.demo_compare import COMPARE_LENGTH_M, run_compare
+
+        if args.run_dir is None:
+            run_dir = run_dir.with_name(f"compare-{stamp}")
+        length = args.length if args.length is not None else COMPARE_LENGTH_M
+        return run_compare(run_dir, length, args.timeout, _adit)
+    if args.length is None:
+        args.length = DEFAULT_LENGTH_M
     print(f"adit demo: 1/2 flying {args.length:g} m of the highway tunnel -> {run_dir}",
           flush=True)
     rc = _adit("mission", "--world", "highway", "--length", str(args.length), "--camera",
