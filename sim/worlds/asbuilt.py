@@ -19,8 +19,18 @@ design section at a vertex, ``theta`` the vertex's polar angle about the design 
   ``max |.|`` = :attr:`axis_drift_m` over ``max(length, 200 m)``;
 * **pockets**: local over-break (a cavity beyond the design line, ``depth > 0``) and
   under-break (rock or lining inside it, ``depth < 0``): raised-cosine dishes of diameter
-  0.3-2 m and depth a few cm, drawn with :attr:`pocket_density_per_100m` on the lining (never on
-  the floor), plus any injected anomalies (spalls = cavities, bulges = inward);
+  0.5-2 m and depth a few cm, drawn with :attr:`pocket_density_per_100m` on the lining (never on
+  the floor), plus any injected anomalies (spalls = cavities, bulges = inward). An injected one
+  is **flat-floored** (``shape = "flat"``): its full depth out to 80 % of its radius, a cosine
+  edge over the outer 20 % (a spall breaks out a slab of concrete: a floor and a steep rim),
+  so that its depth and diameter are what an inspector measures (the depth of the floor, the
+  size across the rim);
+* **deformation** (optional, :class:`Deformation`): a known convergence since the as-built
+  survey, for change-between-flights tests: the springline chord changes by ``horizontal_m``
+  and the crown moves radially by ``vertical_m`` (the floor stays: the crown-to-invert chord
+  changes by ``vertical_m``); the field is ``(h/2) cos^2 theta + v max(sin theta, 0)^2`` along
+  the normal, so it is smooth around the perimeter. It draws no random number: the same seed
+  with and without it gives the same lining otherwise;
 * **roughness**: independent per-vertex noise of :attr:`roughness_m` (mm) at the mesh's vertex
   spacing (finer texture than the mesh is the camera texture's, not geometry).
 
@@ -63,6 +73,7 @@ __all__ = [
     "ROCK_TOLERANCES",
     "AsBuilt",
     "AsBuiltTolerances",
+    "Deformation",
     "Pocket",
     "apply_as_built",
     "write_as_built",
@@ -99,6 +110,22 @@ ROCK_TOLERANCES = AsBuiltTolerances(
 
 
 @dataclass(frozen=True)
+class Deformation:
+    """A known convergence of the lining since the as-built survey [m] (see the module
+    docstring): ``horizontal_m`` the springline-to-springline chord change, ``vertical_m`` the
+    crown's radial move (= the crown-to-invert chord change, the floor staying); negative
+    closes."""
+
+    horizontal_m: float = 0.0
+    vertical_m: float = 0.0
+
+    def offset(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Outward normal offset [m] at polar angles ``theta`` [rad] (before the floor weight)."""
+        return (0.5 * self.horizontal_m * np.cos(theta) ** 2
+                + self.vertical_m * np.clip(np.sin(theta), 0.0, None) ** 2)
+
+
+@dataclass(frozen=True)
 class Pocket:
     """One local deviation: centred at ``station_m`` [m] and polar angle ``angle_deg`` [deg]
     (section frame about the design centroid: 0 left wall, 90 crown, 180 right wall), spanning
@@ -119,6 +146,7 @@ class Pocket:
     injected: bool = False
     centre_w_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     bore: str = "main"
+    shape: str = "raised_cosine"
 
 
 @dataclass
@@ -140,6 +168,7 @@ class AsBuilt:
     seed: int
     bore: str = "main"
     deviation: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    deformation: Deformation | None = None
 
     def centreline(self) -> Centreline:
         """The built road-centre reference line (design centreline + lateral/vertical drift)."""
@@ -197,11 +226,13 @@ def apply_as_built(
     injected: tuple = (),
     bore: str = "main",
     drift_length: float | None = None,
+    deformation: Deformation | None = None,
 ) -> AsBuilt:
     """The built sections ``(K, M, 2)`` around design ``sections`` at ``stations (K,)`` on the
     design ``centreline`` (see the module docstring). ``injected``: anomalies with
     ``station_m, angle_deg, diameter_m, depth_m`` (a spall when ``depth_m > 0``, a bulge when
-    ``< 0``). Deterministic in ``seed`` (and ``bore``)."""
+    ``< 0``); ``deformation``: a known convergence on top (:class:`Deformation`). Deterministic
+    in ``seed`` (and ``bore``)."""
     tol = tolerances
     st = np.asarray(stations, dtype=np.float64)
     des = np.asarray(sections, dtype=np.float64)
@@ -266,17 +297,20 @@ def apply_as_built(
                                 "overbreak" if over else "underbreak", False))
                 break
     dish = np.zeros((k, m))
-    for s_c, u_c, diam, depth, _, _ in pockets:
+    for s_c, u_c, diam, depth, _, inj in pockets:
         r = 0.5 * diam
         near = np.flatnonzero(np.abs(st - s_c) < r)
         if len(near) == 0:
             continue
         du = (arc[near] / per[near, None]) - u_c
         du = (du + 0.5) % 1.0 - 0.5
-        dist = np.hypot(st[near, None] - s_c, du * per[near, None])
-        dish[near] += depth * np.where(dist < r, 0.5 * (1.0 + np.cos(np.pi * dist / r)), 0.0)
+        rho = np.hypot(st[near, None] - s_c, du * per[near, None]) / r
+        # injected: flat floor, cosine rim over the outer 20 %; generated: a raised-cosine dish
+        x = np.clip((rho - 0.8) / 0.2, 0.0, 1.0) if inj else rho
+        dish[near] += depth * np.where(rho < 1.0, 0.5 * (1.0 + np.cos(np.pi * x)), 0.0)
     rough = tol.roughness_m * rng.standard_normal((k, m))
-    dev = w * (radial + oval + dish + rough)
+    conv = np.zeros((k, m)) if deformation is None else deformation.offset(theta)
+    dev = w * (radial + oval + dish + rough + conv)
     built = des + dev[..., None] * normal
     built[..., 0] += drift[:, 0:1]
     built[..., 1] += w * drift[:, 1:2]
@@ -292,10 +326,11 @@ def apply_as_built(
         out.append(Pocket(round(s_c, 4), round(ang[1], 3), round(min(ang[0], ang[2]), 3),
                           round(max(ang[0], ang[2]), 3), round(u_c, 6), round(diam, 4),
                           round(depth, 4), kind, inj,
-                          tuple(round(float(c), 4) for c in centre), bore))
+                          tuple(round(float(c), 4) for c in centre), bore,
+                          "flat" if inj else "raised_cosine"))
     out.sort(key=lambda p: p.station_m)
     return AsBuilt(centreline, st, built, des, offset, out, tol, int(seed), bore,
-                   deviation=(dev * w)[w > 0.99])
+                   deviation=(dev * w)[w > 0.99], deformation=deformation)
 
 
 def _centroid(sec: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -387,6 +422,8 @@ def write_as_built(records: list[AsBuilt], directory: str | Path, name: str,
         "seed": records[0].seed if records else None,
         "tolerances": asdict(records[0].tolerances) if records else None,
         "bores": {r.bore: r.stats() for r in records},
+        "deformation": (asdict(records[0].deformation)
+                        if records and records[0].deformation is not None else None),
         **(extra or {})}, indent=1))
     paths["as_built_summary"] = p
     return paths

@@ -4,12 +4,15 @@
 
 1. the smooth as-built shape of each map row is a robust (trimmed) least-squares Fourier series
    in the angle, orders ``0..trend_order`` (uniform over/under-break, axis offset, ovalisation,
-   ...), fitted to the row's measured cells; the **residual** is the deviation minus it;
+   ...), fitted to the row's measured cells; along the tunnel, the running median of what is
+   left over ``trend_window_m`` (per column) is trend too: a longitudinal line the angular
+   series cannot follow (the bend where a lining laid on a flat floor rises into the wall, a
+   joint line) is not a pocket. The **residual** is the deviation minus both;
 2. the cell noise ``sigma`` is 1.4826 MAD of all measured residuals;
 3. candidate regions: 8-connected cells (the perimeter wraps round) with ``+-residual >=
    max(pocket_grow_fraction * pocket_min_depth_m, 3 sigma)``; a region is a pocket when its
    **depth** reaches ``pocket_min_depth_m``. Depth (height for inward pockets) = the mean
-   residual of its cells within 80 % of its deepest cell (a flat-bottomed spall's floor, not
+   residual of its cells within 90 % of its deepest cell (a flat-bottomed spall's floor, not
    its noisiest cell);
 4. its **extent**: the region's cells at least ``pocket_grow_fraction`` of the depth deep
    ("size at half depth"): station range -> ``length_m``, perimeter range -> ``width_m``;
@@ -33,6 +36,7 @@ Station-level findings (axis offset, ovalisation) come from the sections
 from __future__ import annotations
 
 import enum
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -45,6 +49,11 @@ from services.inspection.analysis.devmap import DeviationMap
 from services.inspection.analysis.stations import StationSection
 
 __all__ = ["Anomaly", "AnomalyKind", "Detection", "detect_anomalies", "station_anomalies"]
+
+DEPTH_FRACTION = 0.9
+"""A pocket's depth is the mean residual of its cells within this fraction of its deepest: the
+floor of a flat-floored spall. At 0.8, cells straddling the rim of a 0.35 m spall (5 cells of
+6 cm across) pulled the depth 6 mm short; the deepest cell alone is biased deep by the noise."""
 
 
 class AnomalyKind(enum.StrEnum):
@@ -125,6 +134,32 @@ def _row_trend(theta: NDArray[np.float64], dev: NDArray[np.float64], order: int)
     return out
 
 
+def _column_trend(res: NDArray[np.float64], cell_m: float, window_m: float) -> NDArray:
+    """Per column of ``res (S, A)``, its running median along the rows over ``window_m`` (nan
+    gaps ignored, 0 where a window has nothing), from medians every quarter window
+    interpolated linearly between (cost ~4 S A, not S A window)."""
+    n = res.shape[0]
+    w = max(3, round(window_m / cell_m))
+    if n == 0:
+        return np.zeros_like(res)
+    step = max(1, w // 4)
+    centres = np.arange(0, n, step)
+    if centres[-1] != n - 1:
+        centres = np.append(centres, n - 1)
+    meds = np.zeros((len(centres), res.shape[1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-gap window: nan, then 0
+        for i, c in enumerate(centres):
+            meds[i] = np.nanmedian(res[max(0, c - w // 2):min(n, c + w // 2 + 1)], axis=0)
+    meds = np.nan_to_num(meds, nan=0.0)
+    rows = np.arange(n)
+    j = np.clip(np.searchsorted(centres, rows, side="right") - 1, 0, max(len(centres) - 2, 0))
+    if len(centres) == 1:
+        return np.repeat(meds, n, axis=0)
+    a = ((rows - centres[j]) / (centres[j + 1] - centres[j]))[:, None]
+    return (1.0 - a) * meds[j] + a * meds[j + 1]
+
+
 def _label_wrapped(mask: NDArray[np.bool_]) -> tuple[NDArray[np.int64], int]:
     """8-connected labels of ``mask (S, A)`` with the columns wrapping round (the perimeter)."""
     lab, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
@@ -194,6 +229,8 @@ def detect_anomalies(dmap: DeviationMap, cfg: AnalysisConfig | None = None) -> D
     dev = dmap.normal_dev_m
     trend = np.vstack([_row_trend(theta, row, cfg.trend_order) for row in dev]) if len(dev) \
         else np.zeros_like(dev)
+    if cfg.trend_window_m > 0:
+        trend = trend + _column_trend(dev - trend, dmap.cell_m, cfg.trend_window_m)
     res = dev - trend
     meas = np.isfinite(res)
     sigma = float(1.4826 * np.median(np.abs(res[meas]))) if meas.any() else float("nan")
@@ -208,7 +245,7 @@ def detect_anomalies(dmap: DeviationMap, cfg: AnalysisConfig | None = None) -> D
                 rr, cc = np.nonzero(lab == k)
                 vals = v[rr, cc]
                 top = vals.max()
-                depth = float(vals[vals >= 0.8 * top].mean())
+                depth = float(vals[vals >= DEPTH_FRACTION * top].mean())
                 if depth < cfg.pocket_min_depth_m:
                     continue
                 core = vals >= cfg.pocket_grow_fraction * depth

@@ -62,6 +62,10 @@ class AnalysisConfig:
     trend_order: int = 4
     """Per map row, the smooth as-built shape is a robust Fourier series in the angle up to
     this order (0: uniform, 1: axis offset, 2: ovalisation, ...); pockets are what is left."""
+    trend_window_m: float = 5.0
+    """...and along the tunnel, per map column, the running median of the rows' residuals over
+    this length is trend too (a longitudinal line such as the floor-to-wall bend of a lining on
+    a flat floor is not a pocket); pockets up to ~half of it long are kept. 0: off."""
     pocket_min_depth_m: float = 0.015
     """A pocket is reported when its depth (or height) reaches this: below the 20 mm spalling
     criterion so that 20 mm features are not lost to noise."""
