@@ -29,6 +29,7 @@ from messages.state import FrameTransform, PoseStamped
 from sim import airframe as af
 from sim.physics_pybullet import AirframeShape, ContactInfo, PybulletPhysics, floor_height
 from sim.worlds.spec import WorldSpec, build_world
+from sim.worlds.tunnel import Tunnel
 
 WORLD_FRAME = "world"
 BODY_FRAME = "base_link"
@@ -36,9 +37,11 @@ BODY_FRAME = "base_link"
 
 @dataclass(frozen=True)
 class StartPose:
-    """Where the airframe starts: station ``x_m`` along the tunnel; ``y_m`` left of the
+    """Where the airframe starts: station ``x_m`` along the tunnel's centreline (a bare
+    mesh's is estimated from the mesh, so that is its entrance); ``y_m`` left of the
     centreline (0 = centred); ``z_m`` above the floor of the centre of mass's foot print
-    (0 = resting on the floor); ``yaw_rad`` about +z."""
+    (0 = resting on the floor); ``yaw_rad`` about +z from the centreline's heading at ``x_m``
+    (0 = facing along the tunnel, whichever way a loaded mesh points)."""
 
     x_m: float = 2.0
     y_m: float = 0.0
@@ -183,8 +186,9 @@ class PhysicsCore:
         self.physics = PybulletPhysics(cfg.airframe, far, self.tunnel, shape=cfg.shape,
                                        wind_w=self.wind.at(0.0))
         self.start_pos_w = self._start_position(cfg.start)
+        self.start_yaw_rad = start_heading_rad(self.tunnel, cfg.start)
         self.physics.reset(af.State(pos_w=self.start_pos_w,
-                                    q_wb=af.quat_from_euler(0.0, 0.0, cfg.start.yaw_rad)))
+                                    q_wb=af.quat_from_euler(0.0, 0.0, self.start_yaw_rad)))
         self._vel_prev_tick = self.physics.state.vel_w.copy()
         self._acc_tick = np.zeros(3)
         self._contact_tick = self.physics.touching
@@ -261,6 +265,35 @@ class PhysicsCore:
 
     def close(self) -> None:
         self.physics.close()
+
+
+def start_heading_rad(tunnel: Tunnel, start: StartPose) -> float:
+    """The airframe's start yaw [rad, about world +z]: ``start.yaw_rad`` from the centreline's
+    heading at station ``start.x_m``."""
+    _, rot = tunnel.centreline.frame(float(start.x_m))
+    t = np.asarray(rot, dtype=float)[:, 0]
+    return float(math.atan2(t[1], t[0]) + start.yaw_rad)
+
+
+def takeoff_point(tunnel: Tunnel, start: StartPose,
+                  shape: AirframeShape | None = None) -> np.ndarray:
+    """Where :class:`PhysicsCore` puts the airframe's centre of mass at rest for ``start``,
+    ``(3,)`` [m, world], found on the world's mesh without PyBullet
+    (:class:`sim.worlds.bare.MeshProbe`; the core finds the same floor with PyBullet's ray).
+    This is the take-off point a survey of the pad would give: the simulator hands it to the
+    onboard stack as the surveyed take-off point (never the truth stream)."""
+    from sim.worlds.bare import MeshProbe
+
+    s = float(start.x_m)
+    origin, rot = tunnel.centreline.frame(s)
+    base = np.asarray(origin, dtype=float) + start.y_m * np.asarray(rot, dtype=float)[:, 1]
+    axis_z = float(np.asarray(tunnel.axis_point(s), dtype=float)[2])
+    top = np.array([base[0], base[1], max(axis_z, base[2]) + 0.5])
+    z = MeshProbe(tunnel.mesh, tunnel.centreline).below(top, s, depth_m=top[2] - base[2] + 20.0)
+    if z is None:
+        raise ValueError(f"no floor below the start pose {start}")
+    hz = (shape or AirframeShape()).half_extents[2]
+    return np.array([base[0], base[1], z + hz + 1e-4 + start.z_m])
 
 
 def _v3(v: np.ndarray) -> tuple[float, float, float]:

@@ -5,7 +5,8 @@ Frames: world ``_w`` (x along the tunnel, y left, z up) [m]. Anchors are placed 
 right wall, at ``height_m`` above the lowest point of the design profile, **on the wall
 surface** (the outermost crossing of the profile polygon with the horizontal line at that
 height, optionally moved ``inset_m`` inward), mapped to the world with
-``tunnel.centreline.section_to_world``.
+``tunnel.centreline.section_to_world``. A bare mesh (no design profile) has them on its own
+walls, found by ray casting against the mesh from its estimated centreline.
 
 Ranging model per anchor and cycle (:meth:`Uwb.measure_detailed`), true distance ``d``:
 
@@ -110,20 +111,37 @@ def wall_point_at_height(profile_yz: ArrayLike, z_m: float, side: int) -> float:
 
 
 def anchors_along_tunnel(tunnel: Tunnel, layout: AnchorLayout | None = None) -> list[Anchor]:
-    """Anchors on the walls of ``tunnel`` (needs its design profiles), ids ``A000``, ``A001``,
-    ... in station order."""
+    """Anchors on the walls of ``tunnel``, ids ``A000``, ``A001``, ... in station order.
+
+    With design profiles the wall is the profile's; a **bare mesh** (no profile) has its
+    anchors on its own walls: at each station the floor is the mesh straight below the
+    (estimated) centreline along ``-U``, and the anchor is where the line at ``height_m`` above
+    it meets the mesh along ``+-L`` (:class:`sim.worlds.bare.MeshProbe`; a height above the
+    crown raises ``ValueError`` naming the station)."""
     lay = layout if layout is not None else AnchorLayout()
-    if tunnel.profiles is None:
-        raise ValueError(f"tunnel {tunnel.name!r} has no design profile to place anchors on")
     cl = tunnel.centreline
     s0 = cl.start + (0.5 * lay.spacing_m if lay.first_station_m is None else lay.first_station_m)
     stations = np.arange(s0, cl.end + 1e-9, lay.spacing_m)
+    probe = None
+    if tunnel.profiles is None:
+        from sim.worlds.bare import MeshProbe
+
+        probe = MeshProbe(tunnel.mesh, cl)
     out = []
     for k, s in enumerate(stations):
         side = lay.first_side if k % 2 == 0 else -lay.first_side
-        prof = tunnel.profile_at(float(s))
-        z = float(prof.points[:, 1].min()) + lay.height_m
-        y = wall_point_at_height(prof.points, z, side) - side * lay.inset_m
+        if probe is None:
+            prof = tunnel.profile_at(float(s))
+            z = float(prof.points[:, 1].min()) + lay.height_m
+            y = wall_point_at_height(prof.points, z, side) - side * lay.inset_m
+        else:
+            try:
+                z = probe.floor_z(float(s)) + lay.height_m
+                y = probe.wall_y(float(s), z, side) - side * lay.inset_m
+            except ValueError as exc:
+                raise ValueError(f"tunnel {tunnel.name!r}: cannot place anchor {k} "
+                                 f"({lay.height_m:g} m above the floor) on its mesh: "
+                                 f"{exc}") from exc
         pos = cl.section_to_world(float(s), np.array([y, z]))
         out.append(Anchor(f"A{k:03d}", np.asarray(pos, dtype=np.float64), float(s), side, (y, z)))
     return out

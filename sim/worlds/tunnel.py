@@ -571,6 +571,7 @@ def load_tunnel(
     material: str = "concrete",
     seed: int = 0,
     fix_winding: bool = True,
+    check_design: bool = True,
 ) -> Tunnel:
     """Load any tunnel from files: an OBJ/PLY triangle mesh [m, world frame], an optional design
     profile (:func:`read_profile_file`) and an optional centreline (:func:`read_centreline_file`;
@@ -581,6 +582,13 @@ def load_tunnel(
     axis (``metadata["winding_flipped"]``). Missing/malformed files raise
     :class:`~domain.errors.WorldFileError` subclasses naming the path; a length outside
     [50, 3000] m raises ``ValueError``.
+
+    With ``check_design`` (the default) design files that do not fit the mesh are refused
+    (:class:`~domain.errors.MalformedWorldFileError` naming the design file, the mesh and the
+    misfit): a profile whose surface lies too far from the mesh's vertices
+    (:func:`sim.worlds.bare.design_fit`, tolerances there), or a centreline that leaves the
+    mesh (a ray from 0.5 m above it along ``+-L`` or ``+-U`` that meets no wall within
+    100 m, checked every 5 m and 0.5 m in from its ends).
     """
     mesh_path = Path(mesh_path)
     mesh = read_mesh(mesh_path)
@@ -609,7 +617,36 @@ def load_tunnel(
         if inward.mean() < 0.5:
             mesh = mesh.flipped()
             meta["winding_flipped"] = True
+    if check_design and (profile_path is not None or centreline_path is not None):
+        _check_design_fits(mesh, cl, profiles, mesh_path, profile_path, centreline_path)
     segs = _segments_by_station(cl, s, segment_length)
     name = name or mesh_path.stem
     return Tunnel(name, TunnelDesign(cl, profiles, name), mesh, tuple(segs), material, seed,
                   metadata=meta)
+
+
+def _check_design_fits(mesh: TriangleMesh, cl: Centreline, profiles: ProfileTable | None,
+                       mesh_path: Path, profile_path: str | Path | None,
+                       centreline_path: str | Path | None) -> None:
+    """Refuse design files that do not fit ``mesh`` (see :func:`load_tunnel`)."""
+    from sim.worlds.bare import MeshProbe, design_fit
+
+    if centreline_path is not None:
+        probe = MeshProbe(mesh, cl)
+        # every 5 m, 0.5 m in from the ends (a ray in the end ring's own plane grazes it)
+        for s in np.clip(np.arange(cl.start, cl.end + 5.0, 5.0), cl.start + 0.5, cl.end - 0.5):
+            o, r = cl.frame(float(s))
+            p = o + 0.5 * r[:, 2]
+            for name, d in (("left", r[:, 1]), ("right", -r[:, 1]), ("up", r[:, 2]),
+                            ("down", -r[:, 2])):
+                if not np.isfinite(probe.cast(p, d, float(s))):
+                    raise MalformedWorldFileError(
+                        centreline_path, f"the centreline leaves the mesh {mesh_path} at "
+                        f"station {s:.1f} m (world {np.round(o, 2).tolist()}): no wall "
+                        f"{name} of it within 100 m")
+    if profiles is not None:
+        fit = design_fit(mesh, cl, profiles)
+        if not fit.ok:
+            what = profile_path if profile_path is not None else centreline_path
+            raise MalformedWorldFileError(
+                what, f"the design does not fit the mesh {mesh_path}: {fit.describe()}")
