@@ -11,9 +11,9 @@ section centroid of the design profile, :meth:`sim.worlds.tunnel.Tunnel.axis_poi
   spells it, e.g. ``CentringMode``; ``summary.json`` also carries them under the old
   ``centering_*`` names for one release, see :class:`FlightSummary`.)
 * ``min_clearance_m``: smallest distance from the truth position (the airframe's centre) to the
-  tunnel lining while flying the tunnel (NAVIGATE and HOLD; take-off and landing are next to the
-  floor by definition), from the design profile at the station, or the mesh vertices for a mesh
-  world without profiles.
+  simulated world's **as-built** mesh (the lining as built and any scene item in it, not the
+  design) while flying the tunnel (NAVIGATE and HOLD; take-off and landing are next to the
+  floor by definition), exact to the triangles (:func:`sim.worlds.bare.closest_distance`).
 * ``ekf_rmse_m``: RMS of |estimate - truth| (truth interpolated at the estimate's time) over the
   flight.
 * ``distance_m``: along the axis from the take-off station to the last airborne station;
@@ -293,20 +293,12 @@ def _mask(t: np.ndarray, runs: list[tuple[MissionPhase, int, int]],
     return m
 
 
-def _clearance(world: Tunnel, s: np.ndarray, yz: np.ndarray, p: np.ndarray) -> np.ndarray:
-    if len(p) == 0:
-        return np.empty(0)
-    if world.profiles is not None:
-        out = np.empty(len(s))
-        if len(world.profiles) == 1:
-            return world.profiles.at(float(s[0])).signed_distance(yz)
-        for i in range(len(s)):
-            out[i] = world.profiles.at(float(s[i])).signed_distance(yz[i:i + 1])[0]
-        return out
-    from scipy.spatial import cKDTree
+def _clearance(world: Tunnel, p: np.ndarray) -> np.ndarray:
+    """Distance [m] from each truth position ``(N, 3)`` to the world's **as-built** mesh (its
+    lining and any scene items: a contact wire, a parked vehicle), exact to the surface."""
+    from sim.worlds.bare import closest_distance
 
-    d, _ = cKDTree(world.mesh.vertices).query(p)
-    return np.asarray(d, dtype=np.float64)
+    return closest_distance(world.mesh, p)
 
 
 def summarise(data: FlightData, world: Tunnel) -> FlightSummary:
@@ -353,8 +345,7 @@ def summarise(data: FlightData, world: Tunnel) -> FlightSummary:
         nav_time, nav_dist, speed = 0.0, 0.0, math.nan
         centring = (math.nan,) * 6
     cruise = _mask(tt, runs, {MissionPhase.NAVIGATE, MissionPhase.HOLD})
-    clear = (_clearance(world, s_all[cruise], yz_all[cruise], tp[cruise]) if cruise.any()
-             else np.empty(0))
+    clear = _clearance(world, tp[cruise]) if cruise.any() else np.empty(0)
     et = np.asarray(data.est_t, dtype=np.int64)
     ep = np.asarray(data.est_p, dtype=np.float64).reshape(-1, 3)
     ekf_rmse = math.nan
