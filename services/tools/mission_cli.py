@@ -1,6 +1,7 @@
 """``adit mission``: fly a mission in simulation (``deploy/mission.toml``) and summarise it.
 
-``adit mission --world highway|mine|FILE [--length M] [--mode lockstep|fast|realtime]
+``adit mission --world KIND|FILE [--length M] [--curve-radius M] [--grade G] [--seed N]
+[--design PROFILE] [--centreline CL] [--mode lockstep|fast|realtime]
 [--centring algorithm1|polygon] [--method adit|paper] [--timeout S] [--camera] [--ideal]
 [--profile P] [--run-dir DIR] [--no-status] [--instance N] [--set K=V]``
 
@@ -11,7 +12,8 @@ The options become profile overrides (like ``adit sim``): the profile's ``[world
 world is made ``--length`` long, so the drone flies the whole section and lands at the tunnel
 end), the physics' stepping mode, the mission length of the mission manager and the navigator,
 and the navigator's centring (``algorithm1``: the paper's mean of means, ``polygon``: the area
-centroid), and ``--ideal`` (every error model off:
+centroid), the localisation's initial pose (the surveyed take-off point of the world,
+:func:`services.tools.world_args.takeoff_overrides`), and ``--ideal`` (every error model off:
 :func:`services.tools.sim_cli.ideal_overrides`). The profile then runs under the supervisor
 exactly like ``adit launch`` (run folder, logs, recording); this command also watches the
 mission status on the bus and stops the stack once the mission is LANDED or ABORTED (or after
@@ -38,6 +40,7 @@ from messages.topics import CAMERA_IMAGE
 from services.runtime.instance import instance_overrides
 from services.runtime.profile import Profile, load_profile, parse_override
 from services.tools.cli import add_instance_arg
+from services.tools.world_args import BUILT_IN, add_world_options, takeoff_overrides, world_fields
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "mission.toml"
 PAPER_PROFILE = DEFAULT_PROFILE.with_name("paper.toml")
@@ -50,8 +53,10 @@ END_MARGIN_M = 10.0
 
 
 def add_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--world", default="highway", metavar="highway|mine|FILE",
-                   help="the tunnel: a built-in world or a mesh file (default highway)")
+    p.add_argument("--world", default="highway", metavar="KIND|FILE",
+                   help="the tunnel: a built-in world (highway, mine, metro, horseshoe, rail, "
+                        "box, twin, mine_junction) or a mesh file (OBJ/PLY; default highway)")
+    add_world_options(p)
     p.add_argument("--length", type=float, default=None, metavar="M",
                    help="mission length [m]; a built-in world is built 10 m longer "
                         "(default: the profile's)")
@@ -97,23 +102,17 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
         out["services.camera_recorder.enabled"] = True
     user = dict(parse_override(t) for t in args.overrides)
     base = load_profile(profile_path, {**out, **user})
-    world: dict[str, Any] = {}
-    if args.world in ("highway", "mine"):
-        world["kind"] = args.world
-        if args.length is not None:  # the shortest world the builders make is 50 m
-            from sim.worlds.tunnel import MIN_LENGTH_M
+    world_length = None
+    if args.world in BUILT_IN and args.length is not None:
+        from sim.worlds.tunnel import MIN_LENGTH_M  # the shortest world the builders make
 
-            # the tunnel goes on past the landing point: "fly the first L metres" (a 200 m
-            # tunnel for a 200 m mission ended under the drone while it braked: the mine run
-            # stopped at station 201 of 200 and its landing fell through the open end)
-            world["length_m"] = max(float(args.length) + END_MARGIN_M, MIN_LENGTH_M)
-    else:
-        mesh = Path(args.world)
-        if not mesh.is_file():
-            raise SystemExit(f"adit mission: world {args.world!r}: not highway, mine or a file")
-        world = {"kind": "file", "mesh_path": str(mesh.resolve())}
+        # the tunnel goes on past the landing point: "fly the first L metres" (a 200 m
+        # tunnel for a 200 m mission ended under the drone while it braked: the mine run
+        # stopped at station 201 of 200 and its landing fell through the open end)
+        world_length = max(float(args.length) + END_MARGIN_M, MIN_LENGTH_M)
+    world = world_fields(args, "adit mission", world_length)
     length = args.length
-    if length is None and args.world not in ("highway", "mine"):
+    if length is None and args.world not in BUILT_IN:
         length = UNLIMITED_M  # fly to the end of the mesh
     for k, v in world.items():  # the profile's one [world], read by every service needing it
         out[f"world.{k}"] = v
@@ -125,10 +124,12 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
         fields = _fields(spec)
         if "mode" in fields and args.mode is not None:
             out[f"services.{name}.params.mode"] = args.mode
-        if spec.kind == "localisation" and "axis" in fields and world.get("kind") != "highway":
+        if spec.kind == "localisation" and "axis" in fields and world.get("kind") != "highway" \
+                and not world.get("centreline_path"):
             # The EKF's axis fusion measures against the [world]'s *design* axis: the highway
-            # tunnel is built to its design profile; the mine drift and a bare mesh have none
-            # (their walls are the as-built truth), so there it is off.
+            # and a mesh flown with its design files (--centreline) have one; the mine drift
+            # and a bare mesh have none (their walls are the as-built truth), so there it is
+            # off (and so, for now, in the other built-in families).
             out[f"services.{name}.params.axis.enabled"] = False
         if spec.kind == "sim.uwb" and world.get("kind") == "mine" and "extra_layouts" in fields:
             # the mine drift is 4-5 m high: its second anchor row goes under the roof
@@ -238,6 +239,7 @@ def _supervisor_class() -> type:
 
 
 def mission(args: argparse.Namespace) -> int:
+    from domain.errors import WorldFileError
     from services.inspection.truth import TRUTH_DIR
     from services.runtime.results import write_json
     from services.tools.evaluate import MissionSummary, evaluate_run, format_summary
@@ -245,7 +247,16 @@ def mission(args: argparse.Namespace) -> int:
     path = profile_path(args)
     overrides = mission_overrides(args, path)
     profile = load_profile(path, overrides)
-    world = world_of(profile)
+    try:
+        world = world_of(profile)
+    except (WorldFileError, ValueError) as exc:  # a design that does not fit the mesh, ...
+        print(f"adit mission: world: {exc}", file=sys.stderr)
+        return 2
+    # the EKF starts at the surveyed take-off point, where the physics puts the airframe
+    user = dict(parse_override(t) for t in args.overrides)
+    overrides.update(takeoff_overrides(profile, world, user,
+                                       survey_error=not getattr(args, "ideal", False)))
+    profile = load_profile(path, overrides)
     sup = _supervisor_class()(profile, run_dir=args.run_dir, duration_s=args.timeout,
                               show_status=not args.no_status)
     t0 = time.monotonic()

@@ -1,6 +1,7 @@
 """``adit sim``: launch the simulator profile (``deploy/sim.toml``) with a world and mode.
 
-``adit sim --world highway|mine|FILE [--length M] [--mode realtime|lockstep|fast]
+``adit sim --world KIND|FILE [--length M] [--curve-radius M] [--grade G] [--seed N]
+[--design PROFILE] [--centreline CL] [--mode realtime|lockstep|fast]
 [--duration S] [--save-frames DIR] [--ideal] [--profile P] [--run-dir DIR] [--no-status]
 [--instance N] [--set K=V]``
 
@@ -10,6 +11,8 @@ then the profile runs under the supervisor exactly like ``adit launch``. ``FILE`
 mesh (OBJ/PLY). ``--ideal`` turns every sensor error model off (:func:`ideal_overrides`), for
 regression against the ideal sensors. ``--instance N`` moves every port by N
 (:mod:`services.runtime.instance`), e.g. a MAVSDK client of instance 1 connects on udpin 14541.
+The world options (built-in worlds, a bare mesh or one with its design files) are
+:mod:`services.tools.world_args`'s.
 """
 
 from __future__ import annotations
@@ -33,6 +36,9 @@ def add_args(p: argparse.ArgumentParser) -> None:
                         "box, twin, mine_junction) or a mesh file (default highway)")
     p.add_argument("--length", type=float, default=None, metavar="M",
                    help="tunnel length of a built-in world [m] (default: the profile's)")
+    from services.tools.world_args import add_world_options
+
+    add_world_options(p)
     p.add_argument("--mode", choices=["realtime", "lockstep", "fast"], default=None,
                    help="physics stepping (default: the profile's, lockstep)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -64,16 +70,9 @@ def ideal_overrides(profile: Any) -> dict[str, Any]:
 def sim_overrides(args: argparse.Namespace, profile_path: str | Path) -> dict[str, Any]:
     """The dotted overrides ``adit sim``'s options mean for the profile at ``profile_path``."""
     base = load_profile(profile_path)
-    world: dict[str, Any] = {}
-    if args.world in ("highway", "mine"):
-        world["kind"] = args.world
-        if args.length is not None:
-            world["length_m"] = float(args.length)
-    else:
-        mesh = Path(args.world)
-        if not mesh.is_file():
-            raise SystemExit(f"adit sim: world {args.world!r}: not highway, mine or a file")
-        world = {"kind": "file", "mesh_path": str(mesh.resolve())}
+    from services.tools.world_args import world_fields
+
+    world = world_fields(args, "adit sim", args.length)
     out: dict[str, Any] = {f"world.{k}": v for k, v in world.items()}  # the one [world]
     out.update(instance_overrides(args))  # --instance N: every port + N
     for name, spec in base.services.items():
