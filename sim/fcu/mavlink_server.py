@@ -297,7 +297,8 @@ class FcuConfig:
 class FcuSensors:
     """One sample of what the flight controller measures (world / body FLU, SI units).
 
-    ``q_wb`` (x, y, z, w) is the attitude estimate (truth in SITL), ``omega_b`` the gyro [rad/s],
+    ``q_wb`` (x, y, z, w) is the attitude estimate (:mod:`sim.fcu.ahrs`'s), ``omega_b`` the
+    bias-corrected gyro [rad/s],
     ``specific_force_b`` the accelerometer [m/s^2] (+g on z at rest). ``truth_*`` are only used
     with ``local_position_source="truth"``; ``baro_alt_m`` keeps a height/vertical-speed estimate
     without the NUC (descend and land detection).

@@ -11,6 +11,10 @@ time. Two ways to drive it:
 * real time: :meth:`Sitl.run_realtime` or :meth:`Sitl.start` (background thread) pace sim time
   against the monotonic wall clock, for clients such as MAVSDK that run on wall time.
 
+The flight controller flies on its own attitude estimate (:mod:`sim.fcu.ahrs`: its IMU with
+the ``imu_errors`` of an ICM-42688-P, a Mahony filter; no magnetometer, so its yaw drifts) and
+reports that over MAVLink; ``imu_errors.enabled = False`` gives it the true attitude.
+
 ``gnss`` puts a simulated receiver (:mod:`sim.fcu.gnss`) on the airframe: a fix from the true
 position where the sky is visible, none where it is not (inside a tunnel).
 
@@ -36,6 +40,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim import airframe as af
+from sim.fcu.ahrs import AhrsParams, FcuAttitude, FcuImuErrors, FcuImuModel
 from sim.fcu.control import ControlOutput, FlightController
 from sim.fcu.gnss import GnssParams, GnssReceiver
 from sim.fcu.mavlink_server import (
@@ -139,6 +144,10 @@ class SitlConfig:
     """Sim time at start [ns]."""
     gnss: GnssParams | None = None
     """A GNSS receiver on the airframe (None: none, as in a tunnel-only setup)."""
+    imu_errors: FcuImuErrors = field(default_factory=FcuImuErrors)
+    """The flight controller's IMU errors (on by default): it flies on, and reports, its own
+    attitude estimate (:mod:`sim.fcu.ahrs`); ``enabled = False``: the true attitude."""
+    ahrs: AhrsParams = field(default_factory=AhrsParams)
 
 
 class Sitl:
@@ -163,6 +172,9 @@ class Sitl:
         self.core = FcuCore(cfg.fcu, self.t_ns)
         self.controller = FlightController(cfg.fcu.control)
         self.gnss = None if cfg.gnss is None else GnssReceiver(cfg.gnss)
+        self.imu = FcuImuModel(cfg.imu_errors, cfg.ahrs, cfg.control_hz)
+        self.attitude: FcuAttitude | None = None
+        """The flight controller's IMU sample and attitude estimate of the last control tick."""
         self.shell: MavlinkUdpShell | None = None
         if cfg.network:
             links = px4_sitl_links(
@@ -225,10 +237,14 @@ class Sitl:
         acc_w = s.acc_w if self._imu_vel_w is None else (s.vel_w - self._imu_vel_w) / period
         self._imu_vel_w = s.vel_w.copy()
         f_b = af.quat_to_rotmat(s.q_wb).T @ (acc_w - af.G_W)
+        motors = np.nan_to_num(np.asarray(self.motor_cmds, dtype=float), nan=0.0)
+        hover = max(self.core.cfg.control.hover_thrust_norm, 1e-3)
+        att = self.imu.sample(self.t_ns, s.q_wb, s.omega_b, f_b, float(np.mean(motors)) / hover)
+        self.attitude = att
         sensors = FcuSensors(
-            q_wb=s.q_wb,
-            omega_b=s.omega_b,
-            specific_force_b=f_b,
+            q_wb=att.q_wb,
+            omega_b=att.omega_b,
+            specific_force_b=att.specific_force_b,
             truth_pos_w=s.pos_w,
             truth_vel_w=s.vel_w,
             baro_alt_m=float(s.pos_w[2] - self.cfg.initial_pos_w[2]),
@@ -236,6 +252,8 @@ class Sitl:
         )
         thrust = None if self.last_control is None else self.last_control.thrust_norm
         out = self.core.update(self.t_ns, sensors, thrust)
+        self.imu.observe_velocity(self.t_ns, self.core.estimator.vel_w
+                                  if self.core.local_position_valid(self.t_ns) else None)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)
         if self.core.armed and not self._was_armed:

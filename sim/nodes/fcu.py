@@ -1,7 +1,8 @@
 """``sim.fcu``: the Pixhawk-side SITL flight controller as its own process.
 
 For every ``SimTruth(t, step)`` from the physics it builds the flight controller's sensors
-(attitude, gyro, specific force, baro height from ``z``), runs
+(its IMU with the ``errors`` of an ICM-42688-P and its own attitude estimate from it,
+:mod:`sim.fcu.ahrs`, never the true attitude; baro height from ``z``), runs
 :class:`~sim.fcu.mavlink_server.FcuCore` + :class:`~sim.fcu.control.FlightController` at ``t``
 and publishes ``MotorCommand(t, step)``. A repeated truth (the physics resends a tick while it
 waits) is answered with the same command, never recomputed, so lockstep runs stay
@@ -27,6 +28,7 @@ from messages.sim import MotorCommand, SimTruth
 from messages.topics import SIM_MOTORS, SIM_TRUTH
 from services.runtime.instance import Port
 from services.runtime.service import Service
+from sim.fcu.ahrs import AhrsParams, FcuAttitude, FcuImuErrors, FcuImuModel
 from sim.fcu.control import ControlParams, FlightController
 from sim.fcu.gnss import GnssParams, GnssReceiver, OpenSky, PortalSky
 from sim.fcu.mavlink_server import (
@@ -69,6 +71,13 @@ class FcuNodeConfig:
     gnss_portal_x_m: float | None = None
     """With ``gnss``: the tunnel portal is the plane ``x`` = this [m, world], the bore along
     +x: no fix beyond it. None: open sky everywhere."""
+    errors: FcuImuErrors = field(default_factory=FcuImuErrors)
+    """The FCU's IMU errors (:class:`sim.fcu.ahrs.FcuImuErrors`, ICM-42688-P figures), on by
+    default: the FCU flies on, and reports over MAVLink, its own attitude estimate
+    (:class:`sim.fcu.ahrs.Ahrs`), whose yaw drifts. ``enabled = false`` (``--ideal``): a
+    perfect IMU, and the true attitude is reported."""
+    ahrs: AhrsParams = field(default_factory=AhrsParams)
+    """Gains of the FCU's attitude estimator."""
 
     def __post_init__(self) -> None:
         if self.local_position_source not in ("nuc", "truth"):
@@ -104,6 +113,10 @@ class FcuLoop:
         self._thrust: float | None = None
         self._was_armed = False
         self._auto_done = cfg.auto_takeoff_alt_m <= 0
+        self.imu = FcuImuModel(cfg.errors, cfg.ahrs, cfg.tick_hz)
+        self.attitude: FcuAttitude | None = None
+        """The FCU's IMU sample and attitude estimate of the last tick."""
+        self._motors = np.zeros(4)
 
     def handle(self, msg: mavlink.MAVLink_message, link: str, t_ns: int) -> list[Outgoing]:
         return self.core.handle(msg, link, t_ns)
@@ -118,20 +131,29 @@ class FcuLoop:
             out += self.core.handle(_command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1), "api", t)
             out += self.core.handle(_command(mavlink.MAV_CMD_NAV_TAKEOFF), "api", t)
         pos = np.array(truth.pos_w_m)
+        dt = 1.0 / self.cfg.tick_hz if self._last_t is None or t <= self._last_t \
+            else (t - self._last_t) * 1e-9
+        # The FCU's IMU and attitude estimator (the truth only drives the sensor model): what
+        # the loops fly on and what MAVLink reports. Vibration scales with the motors' command.
+        hover = max(self.core.cfg.control.hover_thrust_norm, 1e-3)
+        att = self.imu.sample(t, np.array(truth.q_wb), np.array(truth.omega_b_radps),
+                              np.array(truth.specific_force_b_mps2),
+                              float(np.mean(self._motors)) / hover)
+        self.attitude = att
         sensors = FcuSensors(
-            q_wb=np.array(truth.q_wb), omega_b=np.array(truth.omega_b_radps),
-            specific_force_b=np.array(truth.specific_force_b_mps2), truth_pos_w=pos,
+            q_wb=att.q_wb, omega_b=att.omega_b,
+            specific_force_b=att.specific_force_b, truth_pos_w=pos,
             truth_vel_w=np.array(truth.vel_w_mps), baro_alt_m=float(pos[2] - self._z0),
             gnss=None if self.gnss is None else self.gnss.sample(t, pos,
                                                                  np.array(truth.vel_w_mps)))
         out += self.core.update(t, sensors, self._thrust)
+        self.imu.observe_velocity(t, self.core.estimator.vel_w
+                                  if self.core.local_position_valid(t) else None)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)
         if self.core.armed and not self._was_armed:
             self.controller.reset()
         self._was_armed = self.core.armed
-        dt = 1.0 / self.cfg.tick_hz if self._last_t is None or t <= self._last_t \
-            else (t - self._last_t) * 1e-9
         self._last_t = t
         ctl = self.controller.update(self.core.setpoint(), self.core.estimate(), dt,
                                      landed=self.core.landed)
@@ -139,6 +161,7 @@ class FcuLoop:
         motors = np.asarray(ctl.motor_cmds, dtype=float)
         armed = bool(self.core.armed) and not bool(np.all(np.isnan(motors)))
         motors = np.clip(np.nan_to_num(motors, nan=0.0), 0.0, 1.0)
+        self._motors = motors if armed else np.zeros(4)
         cmd = MotorCommand(t_ns=t, step=truth.step, armed=armed,
                            motors_norm=tuple(float(m) for m in motors))
         return cmd, out
