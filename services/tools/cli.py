@@ -140,6 +140,10 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
     "mission": ("fly a mission in simulation (deploy/mission.toml) and print its summary",
                 lambda p: importlib.import_module("services.tools.mission_cli").add_args(p),
                 "services.tools.mission_cli:mission"),
+    "eval": ("fly a matrix of worlds x seeds with the profile frozen; write the table "
+             "(completion, collisions, speed, centring, clearance, EKF RMSE, wall time)",
+             lambda p: importlib.import_module("services.tools.eval").add_args(p),
+             "services.tools.eval:eval_command"),
     "images": ("list a run's camera frames and poses; --export writes them as files + CSV/JSON",
                lambda p: importlib.import_module("services.inspection.commands")
                .add_images_args(p),
