@@ -30,7 +30,7 @@ def test_rule_adds_the_instance_and_keeps_zero():
     assert offset_port(14540, 0) == 14540
     assert offset_port(14540, 3) == 14543
     assert offset_port(0, 5) == 0  # any free port / no fixed peer stays so
-    with pytest.raises(ValueError, match="instance must be 0..39"):
+    with pytest.raises(ValueError, match=r"instance must be 0\.\.39"):
         offset_port(14540, MAX_INSTANCE + 1)
     with pytest.raises(ValueError, match="not a port"):
         offset_port(65535, 1)

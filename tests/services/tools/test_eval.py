@@ -121,5 +121,5 @@ def test_command_options():
                                       "--jobs", "2", "--table-only", "--out", "x"])
     assert (args.worlds, args.seeds, args.jobs, args.length) == ("rail,box", "1", 2,
                                                                 ev.DEFAULT_LENGTH_M)
-    with pytest.raises(ValueError, match="instances 39..40"):
+    with pytest.raises(ValueError, match=r"instances 39\.\.40"):
         ev.run_matrix(ev.plan(["box"], [1]), "/nonexistent", jobs=2, first_instance=39)
