@@ -83,6 +83,11 @@ class AxisOffset:
     (x forward, z up). ``std_left_m`` / ``std_up_m`` [m]: 1-sigma of each component.
     ``pos_w_m`` [m, world]: the state estimate the scan was placed with (so a consumer can move
     the fix to a later estimate). ``t_ns``: the scan's time.
+
+    A heading fix (issue 11): ``axis_yaw_rad`` [rad, world yaw] the direction of the measured
+    tunnel axis as the scan placed it (``heading_rad`` + the axis' yaw in the level frame), at
+    ``axis_yaw_ahead_m`` [m] ahead of the body along the level frame's x; ``std_axis_yaw_rad``
+    [rad] its 1-sigma, 0 when the scan gave no direction (then ``axis_yaw_rad`` means nothing).
     """
 
     t_ns: Stamp
@@ -92,3 +97,6 @@ class AxisOffset:
     std_up_m: float
     heading_rad: float
     pos_w_m: Vec3
+    axis_yaw_rad: float = 0.0
+    std_axis_yaw_rad: float = 0.0
+    axis_yaw_ahead_m: float = 0.0

@@ -72,6 +72,7 @@ from typing import Any
 import numpy as np
 
 from domain.design import TunnelDesign
+from domain.frames import wrap_pi
 from domain.world import WorldSpec, design_for
 from messages.common import EstimateHealth, ServiceState
 from messages.control import AttitudeState
@@ -91,6 +92,7 @@ from services.onboard.localisation.core import (
     MultilaterationEvent,
     RangesEvent,
 )
+from services.onboard.localisation.heading import HeadingCore, HeadingParams, HeadingVerdict
 from services.runtime.service import Service
 
 __all__ = ["AxisFusionConfig", "InitMode", "LocalisationNode", "LocalisationNodeConfig"]
@@ -121,12 +123,18 @@ class AxisFusionConfig:
       world without a design (the mine drift, a bare mesh) cannot have it enabled;
     * ``design_std_m`` [m]: as-built vs design tolerance, added in quadrature to each offset's
       own 1-sigma;
-    * ``max_age_s`` [s]: an offset whose scan is older than this (filter time) is dropped.
+    * ``max_age_s`` [s]: an offset whose scan is older than this (filter time) is dropped;
+    * ``observe_heading``: each offset's measured axis direction against the design's is a
+      heading fix (:mod:`~services.onboard.localisation.heading`): the FCU's yaw drifts with no
+      magnetometer underground, and the estimate flies on the FCU attitude rotated by the
+      observed offset; ``heading``: that filter's tuning (sub-table ``[...axis.heading]``).
     """
 
     enabled: bool = False
     design_std_m: float = 0.03
     max_age_s: float = 0.5
+    observe_heading: bool = True
+    heading: HeadingParams = field(default_factory=HeadingParams)
 
     def __post_init__(self) -> None:
         if self.design_std_m < 0 or self.max_age_s <= 0:
@@ -217,9 +225,12 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
         self.subscribe("attitude", self._on_attitude, depth=200)
         self.subscribe("ranges", self._on_ranges, depth=50)
         self._design: TunnelDesign | None = None
+        self._heading: HeadingCore | None = None
         if cfg.axis.enabled:
             self._design = design_for(cfg.world)
             self.subscribe("axis_offset", self._on_axis_offset, depth=20)
+            if cfg.axis.observe_heading:
+                self._heading = HeadingCore(cfg.axis.heading)
         self._ckpt_path: Path | None = None
         self._ckpt_next_ns: int | None = None
         self._resume: dict[str, Any] | None = None
@@ -249,10 +260,12 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
         cov = np.asarray(ck["pos_cov_w_m2"], float).reshape(3, 3) + np.eye(3) * grow
         vel_std = math.sqrt(max(float(np.max(np.diag(
             np.asarray(ck["vel_cov_w_m2ps2"], float).reshape(3, 3)))), 0.0)) + acc * gap_s
+        if ck.get("heading") is not None and self._heading is not None:
+            self._heading.x = np.asarray(ck["heading"], dtype=float).reshape(2)
         if ck.get("yaw_offset") is not None:
             self._yaw_offset = tuple(float(v) for v in ck["yaw_offset"])  # type: ignore[assignment]
             if self._attitude is not None:
-                self.core.step(AttitudeEvent(self._q_world(self._attitude.q_wb)))
+                self.core.step(AttitudeEvent(self._q_world(self._attitude)))
         self.core.step(InitialiseEvent(t_ns, pos + vel * gap_s, cov, vel, vel_std,
                                        ck["accel_bias_b_mps2"]))
         self.counters["resumed"] += 1
@@ -271,7 +284,9 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
                 "accel_bias_b_mps2": st.accel_bias_b_mps2.tolist(),
                 "pos_cov_w_m2": st.pos_cov_w_m2.reshape(9).tolist(),
                 "vel_cov_w_m2ps2": st.vel_cov_w_m2ps2.reshape(9).tolist(),
-                "yaw_offset": None if self._yaw_offset is None else list(self._yaw_offset)}
+                "yaw_offset": None if self._yaw_offset is None else list(self._yaw_offset),
+                "heading": None if self._heading is None else [float(v) for v in
+                                                                self._heading.x]}
         tmp = self._ckpt_path.with_suffix(".tmp")
         try:
             tmp.write_text(json.dumps(data))
@@ -283,14 +298,21 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
 
     # ------------------------------------------------------------------ inputs
 
-    def _q_world(self, q_fcu: tuple[float, ...]) -> tuple[float, ...]:
-        if self._yaw_offset is None:
-            return q_fcu
-        return tuple(float(v) for v in quat_mul(self._yaw_offset, q_fcu))
+    def _q_world(self, att: AttitudeState) -> tuple[float, ...]:
+        """The FCU attitude in the world: the initial alignment (``align_fcu_yaw``), then the
+        observed heading offset at the attitude's time (``axis.observe_heading``)."""
+        q: tuple[float, ...] = att.q_wb
+        if self._yaw_offset is not None:
+            q = tuple(float(v) for v in quat_mul(self._yaw_offset, q))
+        if self._heading is not None:
+            d = self._heading.remember(att.t_ns)
+            q = tuple(float(v) for v in quat_mul(
+                (0.0, 0.0, math.sin(0.5 * d), math.cos(0.5 * d)), q))
+        return q
 
     def _on_attitude(self, msg: AttitudeState) -> None:
         self._attitude = msg
-        self.core.step(AttitudeEvent(self._q_world(msg.q_wb)))
+        self.core.step(AttitudeEvent(self._q_world(msg)))
 
     def _attitude_ok(self, t_ns: int) -> bool:
         att = self._attitude
@@ -310,7 +332,7 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
             return
         d = cfg.initial_yaw_rad - yaw_of_quat(self._attitude.q_wb)
         self._yaw_offset = (0.0, 0.0, math.sin(0.5 * d), math.cos(0.5 * d))
-        self.core.step(AttitudeEvent(self._q_world(self._attitude.q_wb)))
+        self.core.step(AttitudeEvent(self._q_world(self._attitude)))
 
     def _on_imu(self, msg: ImuSample) -> None:
         if not self._attitude_ok(msg.t_ns):
@@ -405,7 +427,36 @@ class LocalisationNode(Service[LocalisationNodeConfig]):
                                          np.diag(var), axis_point, left_w, up_w))
         ok = fix.status is LocalisationStatus.UPDATED
         self.counters["axis_offsets_fused" if ok else "axis_offsets_gated"] += 1
+        if self._heading is not None and msg.std_axis_yaw_rad > 0.0:
+            self._observe_heading(msg, design)
         self._sync_stats()
+
+    def _observe_heading(self, msg: AxisOffset, design: TunnelDesign) -> None:
+        """The measured axis direction against the design's at the fit's station: the offset
+        the scan's attitude should have had (see :mod:`.heading`); the attitude is re-applied
+        with the corrected offset."""
+        heading = self._heading
+        assert heading is not None
+        if not math.isfinite(msg.axis_yaw_rad) or not math.isfinite(msg.axis_yaw_ahead_m):
+            self.counters["heading_invalid"] += 1
+            return
+        psi = msg.heading_rad
+        p_fix = np.asarray(msg.pos_w_m, dtype=np.float64) + msg.axis_yaw_ahead_m * np.array(
+            [math.cos(psi), math.sin(psi), 0.0])
+        s, _ = design.world_to_section(p_fix[None, :])
+        _, left_w, up_w = design.section_basis(float(s[0]))
+        t_w = np.cross(left_w, up_w)  # the design axis' direction (x = y cross z)
+        psi_design = math.atan2(float(t_w[1]), float(t_w[0]))
+        used = heading.offset_at(msg.t_ns)
+        z = used - wrap_pi(msg.axis_yaw_rad - psi_design)
+        verdict = heading.update(msg.t_ns, z, msg.std_axis_yaw_rad)
+        self.counters[f"heading_{verdict.value}"] += 1
+        if verdict is HeadingVerdict.RESET:
+            self.log.warning(f"heading offset re-opened at {math.degrees(z):.2f} deg after "
+                             f"{heading.p.reset_after} gated fixes")
+        if verdict in (HeadingVerdict.FUSED, HeadingVerdict.RESET) and self._attitude is not None:
+            self.core.step(AttitudeEvent(self._q_world(self._attitude)))
+        self.counters["heading_offset_mdeg"] = round(math.degrees(heading.offset()) * 1000)
 
     def _surveyed(self, msg: UwbRangeSet) -> UwbRangeSet:
         if not self._survey:

@@ -416,7 +416,9 @@ class NavOutput:
     ``clearance``; ``centre_l_m`` the centre at the lookahead in the local frame (3,);
     ``n_branches`` most branches seen in one slab; ``slabs`` the per-slab results (None on a bad
     scan); ``axis_offset`` the vehicle's offset from the section centre at its station
-    (:func:`axis_offset`: left, up, std_left, std_up [m], local frame) or None.
+    (:func:`axis_offset`: left, up, std_left, std_up [m], local frame) or None;
+    ``axis_direction`` the tunnel axis' direction relative to the local frame's x
+    (:func:`axis_direction`: yaw, std [rad], the local x it applies at [m]) or None.
     """
 
     waypoint: Waypoint
@@ -429,6 +431,7 @@ class NavOutput:
     n_branches: int
     slabs: SlabCentres | None = field(default=None, repr=False)
     axis_offset: tuple[float, float, float, float] | None = None
+    axis_direction: tuple[float, float, float] | None = None
 
 
 SLAB_EDGE_TOL_M = 1e-4
@@ -892,6 +895,35 @@ def axis_offset(
     return -y0, -z0, sy, sz
 
 
+def axis_direction(
+    sc: SlabCentres, params: NavigatorParams
+) -> tuple[float, float, float] | None:
+    """The direction of the tunnel axis relative to the local frame's x (the vehicle's heading
+    as the estimate has it): ``(yaw, std, x_at)`` -- ``atan`` of the slope of the weighted
+    straight-line fit of the polygon centroids' ``y`` over local ``x`` in ``[axis_near_m,
+    axis_far_m]`` [rad], its 1-sigma from the fit's standard error [rad], and the centroids'
+    weighted mean ``x`` [m], where a straight fit reads a curved axis' direction. None with
+    fewer than ``axis_min_slabs`` centroids. A heading observation: the design says where the
+    axis points in the world, so the estimate's yaw error is this yaw's error (issue 11: the
+    FCU's yaw drifts without a magnetometer underground)."""
+    if sc.poly_y_m is None:
+        return None
+    m = np.isfinite(sc.poly_y_m) & (sc.x_m >= params.axis_near_m) & (sc.x_m <= params.axis_far_m)
+    n = int(m.sum())
+    if n < max(params.axis_min_slabs, 3):
+        return None
+    x, w = sc.x_m[m], np.sqrt(sc.counts[m].astype(np.float64))
+    a = np.column_stack([np.ones(n), x]) * w[:, None]
+    v = sc.poly_y_m[m]
+    coef, *_ = np.linalg.lstsq(a, v * w, rcond=None)
+    res = (v - (coef[0] + coef[1] * x)) * w
+    s2 = float(res @ res) / (n - 2)
+    se = math.sqrt(max(s2, 0.0) * float(np.linalg.inv(a.T @ a)[1, 1]))
+    slope = float(coef[1])
+    x_at = float(np.sum(x * w * w) / np.sum(w * w))
+    return math.atan(slope), se / (1.0 + slope * slope), x_at
+
+
 def _fit_at(
     sc: SlabCentres, params: NavigatorParams, x_eval: float
 ) -> tuple[float, float, float] | None:
@@ -1089,7 +1121,8 @@ class NavigatorCore:
             self._last_good = wp
         return NavOutput(wp, status, reason, fresh, wrap_pi(wp.heading_rad - yaw), clearance,
                          (float(cl[0]), float(cl[1]), float(cl[2])), n_br, sc,
-                         axis_offset(sc, p) if n_br <= 1 else None)
+                         axis_offset(sc, p) if n_br <= 1 else None,
+                         axis_direction(sc, p) if n_br <= 1 else None)
 
     def graph(self, t_ns: int) -> NavGraph:
         """The connectivity graph as a :class:`messages.navigation.NavGraph`: nodes, and the

@@ -34,6 +34,7 @@ import math
 from dataclasses import dataclass, field
 
 from domain.deskew import SweepMotion, deskew_xyzi
+from domain.frames import wrap_pi
 from domain.vehicle import VehicleSpec
 from messages.common import EstimateHealth, ServiceState
 from messages.navigation import AxisOffset
@@ -162,7 +163,10 @@ class NavigatorNode(Service[NavigatorNodeConfig]):
         if out.axis_offset is not None and out.fresh:
             left, up, s_left, s_up = out.axis_offset
             yaw = yaw_of_quat(est.q_wb)
-            self._axis_pub.publish(AxisOffset(scan.t_ns, left, up, s_left, s_up, yaw, est.pos_w_m))
+            d = out.axis_direction  # the axis' direction in the estimate's world: a heading fix
+            self._axis_pub.publish(AxisOffset(
+                scan.t_ns, left, up, s_left, s_up, yaw, est.pos_w_m,
+                *((0.0, 0.0, 0.0) if d is None else (wrap_pi(yaw + d[0]), d[1], d[2]))))
             self.counters["axis_offsets"] += 1
         if out.fresh or out.status in (NavStatus.END_OF_TUNNEL, NavStatus.MISSION_COMPLETE):
             self._bad_since_ns = None

@@ -5,14 +5,17 @@ tracks the truth; outliers gated; attitude required."""
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from domain.frames import wrap_pi
 from messages.common import EstimateHealth, ServiceState
 from messages.control import AttitudeState
 from messages.navigation import AxisOffset
+from messages.rotation import quat_mul, yaw_of_quat
 from messages.sensors import UwbRangeSet
 from services.onboard.localisation.core import LocalisationParams
 from services.onboard.localisation.node import (
@@ -73,8 +76,20 @@ class Rig(ServiceRig):
         self.outliers = 0
 
     def fly(self, t_end_s: float, *, attitude: bool = True, outlier_every: int = 0,
-            sync: bool = True, axis_offsets: bool = False) -> None:
+            sync: bool = True, axis_offsets: bool = False,
+            fcu_yaw_error: Callable[[float], float] | None = None) -> None:
+        """``fcu_yaw_error(t_s)`` [rad]: the FCU reports its yaw that much short of the truth
+        (a drifting gyro-integrated heading) and each axis offset carries the axis direction
+        the scan saw (a heading fix)."""
         svc = self.svc
+
+        def q_fcu(t_ns: int) -> tuple[float, ...]:
+            if fcu_yaw_error is None:
+                return Q_WB
+            d = fcu_yaw_error(t_ns * 1e-9)
+            return tuple(float(v) for v in quat_mul((0.0, 0.0, -math.sin(0.5 * d),
+                                                      math.cos(0.5 * d)), Q_WB))
+
         axis_pub = self.pubs["axis_offset"] if axis_offsets else None
         if attitude:
             self.att_pub.publish(AttitudeState(t_ns=0, q_wb=Q_WB, omega_b_radps=(0, 0, 0)))
@@ -84,7 +99,7 @@ class Rig(ServiceRig):
             pos, acc = truth(t_ns * 1e-9)
             self.truth[t_ns] = pos
             if attitude:
-                self.att_pub.publish(AttitudeState(t_ns=t_ns, q_wb=Q_WB,
+                self.att_pub.publish(AttitudeState(t_ns=t_ns, q_wb=q_fcu(t_ns),
                                                    omega_b_radps=(0.0, 0.0, 0.0)))
             reading = self.imu.step(acc, Q_WB, (0.0, 0.0, 0.0), dt_s=DT_NS * 1e-9)
             self.imu_pub.publish(Imu.to_message(reading, t_ns))
@@ -101,13 +116,45 @@ class Rig(ServiceRig):
                     _, yz = _TUNNEL.centreline.world_to_section(pos[None])
                     off = yz[0] - _TUNNEL.profiles.centroid_at(np.array([pos[0]]))[0]
                     est = svc.core.state().pos_w_m if svc.core.initialised else tuple(pos)
-                    axis_pub.publish(AxisOffset(t_ns, off[0] / math.cos(YAW), off[1], 0.02,
-                                                0.02, YAW, tuple(est)))
+                    if fcu_yaw_error is None:
+                        axis_pub.publish(AxisOffset(t_ns, off[0] / math.cos(YAW), off[1], 0.02,
+                                                    0.02, YAW, tuple(est)))
+                    else:  # the straight tunnel runs along x: the scan sees it at -YAW
+                        yaw_est = (yaw_of_quat(svc.core.state().q_wb) if svc.core.initialised
+                                   else yaw_of_quat(q_fcu(t_ns)))
+                        axis_pub.publish(AxisOffset(
+                            t_ns, off[0] / math.cos(YAW), off[1], 0.02, 0.02, yaw_est,
+                            tuple(est), wrap_pi(yaw_est - YAW), 0.003, 3.0))
                 if sync:  # lockstep every ranging cycle (the IMU queue never overflows)
                     self.wait_until(lambda n=k + 1: svc.counters["imu_samples"] >= n,
                                     what=f"imu sample {k}")
         done = "imu_samples" if attitude else "imu_without_attitude"
         self.wait_until(lambda: svc.counters[done] >= int(t_end_s * IMU_HZ) + 1)
+
+
+@pytest.mark.parametrize("observe", [True, False])
+def test_heading_observation_removes_the_fcu_yaw_drift(bus, start_service, typed_inbox,
+                                                      wait_until, observe) -> None:
+    """The FCU's yaw is 2 deg off at boot and drifts at 0.3 deg/s (no magnetometer): with the
+    axis fixes' heading observation the estimate's yaw follows the truth within 0.3 deg after
+    2 s; without it, it carries the FCU's error (issue 11)."""
+    def err(t_s: float) -> float:
+        return math.radians(2.0 + 0.3 * t_s)
+
+    rig = Rig(bus, start_service, typed_inbox, wait_until,
+              axis=AxisFusionConfig(enabled=True, observe_heading=observe),
+              world=WorldSpec(length_m=100.0))
+    rig.fly(6.0, axis_offsets=True, fcu_yaw_error=err)
+    est = rig.estimates.wait_for(int(6.0 * IMU_HZ) + 1)
+    late = [e for e in est if e.t_ns >= 2_000_000_000]
+    yaw_err = max(abs(wrap_pi(yaw_of_quat(e.q_wb) - YAW)) for e in late)
+    c = rig.svc.counters
+    if observe:
+        assert c["heading_fused"] >= 50 and c.get("heading_gated", 0) <= 3
+        assert yaw_err < math.radians(0.3), math.degrees(yaw_err)
+    else:
+        assert c.get("heading_fused", 0) == 0
+        assert yaw_err > math.radians(2.5)
 
 
 def test_kind_and_config_from_toml_tables() -> None:

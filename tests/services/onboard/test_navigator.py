@@ -539,6 +539,24 @@ def test_raycast_axis_offset_measures_the_place_in_the_section(highway_lidar, ce
         assert 0.02 <= s_left < 0.1 and 0.02 <= s_up < 0.1
 
 
+def test_raycast_axis_direction_is_a_heading_fix(highway_lidar):
+    """The axis' direction in the level frame is minus the vehicle's yaw from the tunnel (the
+    straight highway runs along world x): the heading observation the localisation fuses when
+    the FCU's yaw drifts (issue 11). Within 0.3 deg on this sparse scan, with a 1-sigma that
+    says so."""
+    tun, lidar = highway_lidar
+    axis = tun.axis_point(100.0)
+    for dy, yaw in [(0.0, 0.0), (1.0, 0.05), (-1.5, -0.1)]:
+        pos = axis + np.array([0.0, dy, 0.2])
+        q = quat_from_euler(roll=0.02, pitch=-0.03, yaw=yaw)
+        out = NavigatorCore(NavigatorParams(centring=POLY)).step(
+            NavigatorInput(0, lidar.scan(pos, q), VehiclePose(tuple(pos), q)))
+        assert out.axis_direction is not None
+        rel, std, x_at = out.axis_direction
+        assert rel == pytest.approx(-yaw, abs=math.radians(0.3))
+        assert 0.0 < std < math.radians(0.5) and 0.0 < x_at < 8.0
+
+
 def test_axis_offset_needs_enough_slabs():
     sc = SlabCentres(np.arange(-2.0, 13.0), *(np.full(15, np.nan),) * 2, np.zeros(15, bool),
                      np.full(15, 100), np.zeros(15), ((),) * 15, np.full(15, np.nan),
