@@ -27,13 +27,18 @@ from domain.design import Centreline, ProfileTable
 from domain.meshio import TriangleMesh
 
 __all__ = [
+    "AXIS_SPACING_M",
     "DESIGN_FIT_MEDIAN_M",
     "DESIGN_FIT_P95_M",
     "DesignFit",
     "MeshProbe",
     "closest_distance",
     "design_fit",
+    "mesh_axis",
 ]
+
+AXIS_SPACING_M = 2.0
+"""Station spacing [m] of the cross-sections :func:`mesh_axis` measures."""
 
 DESIGN_FIT_MEDIAN_M = 0.10
 """A design fits a mesh when the median distance of the mesh's vertices to the design surface
@@ -65,9 +70,10 @@ class MeshProbe:
         self._s_sorted = s[order]
         self._order = order
 
-    def _faces_near(self, s: float) -> NDArray[np.int64]:
-        lo = np.searchsorted(self._s_sorted, s - self.window_m, side="left")
-        hi = np.searchsorted(self._s_sorted, s + self.window_m, side="right")
+    def _faces_near(self, s: float, window_m: float | None = None) -> NDArray[np.int64]:
+        w = self.window_m if window_m is None else window_m
+        lo = np.searchsorted(self._s_sorted, s - w, side="left")
+        hi = np.searchsorted(self._s_sorted, s + w, side="right")
         return self._order[lo:hi]
 
     def cast(self, origin_w: ArrayLike, direction_w: ArrayLike, s: float,
@@ -93,6 +99,50 @@ class MeshProbe:
         t = np.einsum("ij,ij->i", e2, q) * inv
         hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 1e-9) & (t <= max_range_m)
         return float(t[hit].min()) if hit.any() else math.inf
+
+    def cast_many(self, origins_w: ArrayLike, directions_w: ArrayLike, s: float,
+                  max_range_m: float = 100.0, window_m: float | None = None
+                  ) -> NDArray[np.float64]:
+        """:meth:`cast` for ``R`` rays at once: ``origins_w (R, 3)`` (or one ``(3,)``),
+        unit ``directions_w (R, 3)`` -> distances ``(R,)`` [m], ``inf`` on a miss; faces
+        within ``window_m`` (default the probe's) of station ``s``."""
+        d = np.asarray(directions_w, dtype=np.float64).reshape(-1, 3)
+        o = np.broadcast_to(np.asarray(origins_w, dtype=np.float64), d.shape)
+        f = self._faces_near(s, window_m)
+        if len(f) == 0:
+            return np.full(len(d), math.inf)
+        if len(d) * len(f) > 200_000:  # bound the (R, F, 3) temporaries
+            k = max(1, 200_000 // len(f))
+            return np.concatenate([self.cast_many(o[i:i + k], d[i:i + k], s, max_range_m,
+                                                  window_m) for i in range(0, len(d), k)])
+        e1, e2, v0 = self._e1[f][None], self._e2[f][None], self._v0[f][None]  # (1, F, 3)
+        p = np.cross(d[:, None, :], e2)  # (R, F, 3)
+        det = np.einsum("rfi,rfi->rf", np.broadcast_to(e1, p.shape), p)
+        ok = np.abs(det) > 1e-12
+        inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+        tv = o[:, None, :] - v0
+        u = np.einsum("rfi,rfi->rf", tv, p) * inv
+        q = np.cross(tv, e1)
+        v = np.einsum("rfi,ri->rf", q, d) * inv
+        tt = np.einsum("rfi,rfi->rf", np.broadcast_to(e2, q.shape), q) * inv
+        hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (tt > 1e-9) & (tt <= max_range_m)
+        return np.where(hit, tt, math.inf).min(axis=1)
+
+    def section(self, s: float, n_rays: int = 120) -> NDArray[np.float64] | None:
+        """The mesh's cross-section at station ``s`` seen from the centreline point: ``n_rays``
+        rays in the section plane (angle 0 along ``L``, counter-clockwise toward ``U``), their
+        hits as a counter-clockwise polygon ``(M, 2)`` in section coordinates [m] (star-shaped
+        about the centreline point, which is what a bore seen from inside is); ``None`` when
+        more than a tenth of the rays miss (an open end)."""
+        o, r = self.cl.frame(float(s))
+        a = np.linspace(0.0, 2 * np.pi, n_rays, endpoint=False)
+        dirs = np.cos(a)[:, None] * r[:, 1] + np.sin(a)[:, None] * r[:, 2]
+        # a ray in the section plane meets the lining within a few metres along the tunnel
+        d = self.cast_many(o, dirs, float(s), window_m=3.0)
+        ok = np.isfinite(d)
+        if ok.mean() < 0.9:
+            return None
+        return np.column_stack([d[ok] * np.cos(a[ok]), d[ok] * np.sin(a[ok])])
 
     def floor_z(self, s: float) -> float:
         """Section ``z`` [m] of the floor at station ``s``: the hit straight down (``-U``)
@@ -237,3 +287,38 @@ def design_fit(mesh: TriangleMesh, cl: Centreline, profiles: ProfileTable,
     return DesignFit(median_m=float(np.median(inside)), p95_m=float(np.percentile(inside, 95)),
                      max_m=float(inside.max()), n=len(v),
                      outside_share=float(outside.mean()))
+
+
+def mesh_axis(mesh: TriangleMesh, cl: Centreline, spacing_m: float = AXIS_SPACING_M,
+              iterations: int = 2) -> Centreline:
+    """A bare mesh's **axis**: the area centroid of its cross-section (:meth:`MeshProbe.
+    section`) every ``spacing_m`` [m], refined ``iterations`` times from the first guess
+    ``cl`` (e.g. :func:`sim.worlds.tunnel.estimate_centreline`'s surface centroids, which a
+    flat floor pulls down and a curve's oblique slices pull sideways). The line spans ``cl``'s
+    stations: its ends continue along the end tangents to where ``cl`` ends. Simulator-side
+    only: this is the mesh's (as-built) geometry, the evaluation's and the simulator's axis,
+    never a design."""
+    from domain.profiles import Profile
+
+    for _ in range(iterations):
+        probe = MeshProbe(mesh, cl)
+        pts = []
+        for s in np.arange(cl.start + 0.5 * spacing_m, cl.end - 0.25 * spacing_m, spacing_m):
+            poly = probe.section(float(s))
+            if poly is None or len(poly) < 8:
+                continue
+            c = Profile(poly, "mesh section").centroid
+            pts.append(cl.section_to_world(float(s), c))
+        if len(pts) < 2:
+            return cl
+        pts_a = np.asarray(pts)
+        p0, p1 = cl.point(cl.start), cl.point(cl.end)
+        t0 = pts_a[1] - pts_a[0]
+        t1 = pts_a[-1] - pts_a[-2]
+        t0, t1 = t0 / np.linalg.norm(t0), t1 / np.linalg.norm(t1)
+        head = pts_a[0] - max(float((pts_a[0] - p0) @ t0), 0.0) * t0
+        tail = pts_a[-1] + max(float((p1 - pts_a[-1]) @ t1), 0.0) * t1
+        line = np.vstack([head, pts_a, tail])
+        keep = np.concatenate([[True], np.linalg.norm(np.diff(line, axis=0), axis=1) > 1e-6])
+        cl = Centreline.from_points(line[keep])
+    return cl

@@ -575,7 +575,9 @@ def load_tunnel(
 ) -> Tunnel:
     """Load any tunnel from files: an OBJ/PLY triangle mesh [m, world frame], an optional design
     profile (:func:`read_profile_file`) and an optional centreline (:func:`read_centreline_file`;
-    estimated from the mesh when absent, see :func:`estimate_centreline`).
+    estimated from the mesh when absent, see :func:`estimate_centreline`; a bare mesh's, with
+    no profile either, is then refined to its cross-sections' area centroids,
+    :func:`sim.worlds.bare.mesh_axis`: the simulator's and the evaluation's axis of it).
 
     Faces are grouped into texture segments of ``segment_length`` [m] by the station of their
     centroid. With ``fix_winding`` the whole mesh is flipped when most faces point away from the
@@ -602,6 +604,12 @@ def load_tunnel(
             raise MalformedWorldFileError(
                 mesh_path, f"cannot estimate a centreline: {exc}"
             ) from exc
+        if profiles is None:
+            # a bare mesh: its axis is its cross-sections' area centroids (what the
+            # navigator centres on), not the slices' surface centroids
+            from sim.worlds.bare import mesh_axis
+
+            cl = mesh_axis(mesh, cl)
     centroids = mesh.face_centroids()
     s, _ = cl.world_to_section(centroids)
     meta: dict = {

@@ -38,14 +38,20 @@ def egg_section(half_width_m: float = 4.3, height_m: float = 6.2, floor_cut_m: f
     return pts if area > 0 else pts[::-1]
 
 
+def egg_centreline(length_m: float = 60.0, curve_radius_m: float = 250.0,
+                   grade: float = 0.01) -> Centreline:
+    """The egg bore's floor-centre line (the truth; the test's, never the stack's)."""
+    s = station_grid(length_m, 1.0)
+    psi = np.where(s > 10.0, (s - 10.0) / curve_radius_m, 0.0)
+    return Centreline.from_heading_pitch(s, psi, np.full_like(s, np.arctan(grade)),
+                                         origin=ORIGIN_W_M)
+
+
 def egg_bore_mesh(length_m: float = 60.0, curve_radius_m: float = 250.0,
                   grade: float = 0.01, ring_spacing_m: float = 0.5) -> TriangleMesh:
     """The egg bore's inward-wound mesh: straight for 10 m, then a plan curve of
     ``curve_radius_m`` [m] (left), climbing at ``grade``; entrance at :data:`ORIGIN_W_M`."""
-    s = station_grid(length_m, 1.0)
-    psi = np.where(s > 10.0, (s - 10.0) / curve_radius_m, 0.0)
-    cl = Centreline.from_heading_pitch(s, psi, np.full_like(s, np.arctan(grade)),
-                                       origin=ORIGIN_W_M)
+    cl = egg_centreline(length_m, curve_radius_m, grade)
     rings = station_grid(length_m, ring_spacing_m)
     sec = egg_section()
     mesh, _ = sweep_mesh(cl, rings, np.broadcast_to(sec, (len(rings), *sec.shape)))

@@ -17,12 +17,25 @@ from sim.sensors.uwb import AnchorLayout, anchors_along_tunnel
 from sim.worlds.bare import MeshProbe, closest_distance
 from sim.worlds.spec import build_world
 from sim.worlds.tunnel import load_tunnel
-from tests.harness.bare_mesh import ORIGIN_W_M, egg_bore
+from tests.harness.bare_mesh import ORIGIN_W_M, egg_bore, egg_centreline, egg_section
 
 
 @pytest.fixture(scope="module")
 def egg(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return egg_bore(tmp_path_factory.mktemp("egg"), "ply")
+
+
+def test_a_bare_mesh_axis_is_its_sections_area_centroid(egg: Path) -> None:
+    from domain.profiles import Profile
+
+    tunnel = load_tunnel(egg)
+    truth = egg_centreline()
+    s = np.linspace(1.0, 59.0, 30)
+    axis = truth.section_to_world(s, np.broadcast_to(Profile(egg_section()).centroid, (30, 2)))
+    _, yz = tunnel.centreline.world_to_section(axis)
+    assert np.abs(yz).max() < 0.01  # the slices' surface centroids were 0.36 m off
+    assert tunnel.length == pytest.approx(60.8, abs=0.5)  # entrance to exit
+    assert tunnel.axis_point(0.0)[0] == pytest.approx(ORIGIN_W_M[0], abs=0.5)
 
 
 def test_anchors_on_a_bare_mesh_stand_on_its_walls(egg: Path) -> None:
