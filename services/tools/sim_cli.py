@@ -135,9 +135,14 @@ def world(args: argparse.Namespace) -> int:
         print(f"adit world: {exc}", file=sys.stderr)
         return 2
     files = tunnel.export(args.out)
-    areas = tunnel.profiles.areas()
+    if tunnel.profiles is not None:
+        areas = tunnel.profiles.areas()
+        what = f"design area {min(areas):.2f}..{max(areas):.2f} m2"
+    else:  # a bare mesh
+        what = ("no design: its centreline files are the simulator's ESTIMATE of the mesh's "
+                "axis, not a design")
     print(f"{tunnel.name}: {tunnel.centreline.stations[-1]:.1f} m, {len(tunnel.mesh.faces)} "
-          f"triangles, design area {min(areas):.2f}..{max(areas):.2f} m2")
+          f"triangles, {what}")
     for what, path in files.items():
         print(f"  {what:<16} {path}")
     return 0

@@ -47,8 +47,12 @@ MIN_LENGTH_M = 50.0
 """Shortest tunnel accepted [m]."""
 MAX_LENGTH_M = 3000.0
 """Longest tunnel accepted [m] (the paper's highway tunnel is ~3.0 km)."""
+ESTIMATED_AXIS_SOURCE = ("estimated from the mesh by the simulator (sim.worlds.bare.mesh_axis: "
+                         "cross-section area centroids): the as-built axis, NOT a design")
+"""The ``"source"`` of an exported bare mesh's centreline JSON."""
 
 __all__ = [
+    "ESTIMATED_AXIS_SOURCE",
     "MAX_LENGTH_M",
     "MIN_LENGTH_M",
     "Centreline",
@@ -456,8 +460,10 @@ def export_ground_truth(
       axis_y, axis_z`` (``axis`` = section centroid) and ``<name>_centreline.json`` (same data).
 
     The profiles and centreline files are the **design** (what the onboard stack is given); the
-    mesh is what the simulator renders. When the tunnel is built with as-built deviation
-    (:attr:`Tunnel.as_built`) the as-built truth is written beside them
+    mesh is what the simulator renders. A bare mesh has no design: its centreline files are the
+    simulator's estimate of the mesh's axis (:func:`sim.worlds.bare.mesh_axis`), and the JSON
+    says so (``"source"``: :data:`ESTIMATED_AXIS_SOURCE`). When the tunnel is built with
+    as-built deviation (:attr:`Tunnel.as_built`) the as-built truth is written beside them
     (:func:`sim.worlds.asbuilt.write_as_built`): ``<name>_as_built_centreline.csv``,
     ``<name>_as_built_sections.json``, ``<name>_anomalies.json`` / ``.csv`` and
     ``<name>_as_built.json`` (model, tolerances, statistics, scene obstacles).
@@ -474,6 +480,14 @@ def export_ground_truth(
         else:
             raise ValueError(f"unknown mesh format {fmt!r}")
     paths.update(write_design(tunnel.design, out, tunnel.name))
+    if tunnel.metadata.get("kind") == "loaded" and not tunnel.metadata.get("centreline_path"):
+        # a bare mesh: the line is the simulator's estimate of the mesh's axis, say so in it
+        import json
+
+        p = paths["centreline_json"]
+        d = json.loads(p.read_text())
+        d["source"] = ESTIMATED_AXIS_SOURCE
+        p.write_text(json.dumps(d))
     if tunnel.as_built:
         from sim.worlds.asbuilt import write_as_built
 

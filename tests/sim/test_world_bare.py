@@ -38,6 +38,16 @@ def test_a_bare_mesh_axis_is_its_sections_area_centroid(egg: Path) -> None:
     assert tunnel.axis_point(0.0)[0] == pytest.approx(ORIGIN_W_M[0], abs=0.5)
 
 
+def test_a_bare_mesh_export_labels_its_centreline_an_estimate(egg: Path, tmp_path: Path) -> None:
+    import json
+
+    from sim.worlds.tunnel import ESTIMATED_AXIS_SOURCE
+
+    paths = load_tunnel(egg).export(tmp_path, mesh_formats=("ply",))
+    assert "profiles" not in paths  # no design to export
+    assert json.loads(paths["centreline_json"].read_text())["source"] == ESTIMATED_AXIS_SOURCE
+
+
 def test_anchors_on_a_bare_mesh_stand_on_its_walls(egg: Path) -> None:
     # the regression: "tunnel 'egg_bore' has no design profile to place anchors on"
     tunnel = load_tunnel(egg)
