@@ -808,7 +808,11 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                               lidar_sections=tuple(lidar_sections), confidence=conf_arrays,
                               tie_bins=ties.bins, per_image=res.per_image,
                               registered=tuple(res.registered), dense_points=dense.points)
-            rep = report_mod.write_report(rep, figs, out)
+            from services.inspection.paper_report import figure_inputs, paper_section
+
+            # the paper's figures and tables from this run (issue 16)
+            paper_items = paper_section(figure_inputs(run, res, k_pin, paper_q, dense), out)
+            rep = report_mod.write_report(rep, figs, out, extra=paper_items)
     finally:
         st.close()
     rep = dataclasses.replace(rep, timings_s={**rep.timings_s, **st.timings})

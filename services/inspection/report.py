@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import html
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -176,9 +177,10 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
-def _lines(r: ReconstructionReport, fig_files: dict[str, str]) -> list[tuple[str, Any]]:
+def _lines(r: ReconstructionReport, fig_files: dict[str, str],
+           extra: Sequence[tuple[str, Any]] = ()) -> list[tuple[str, Any]]:
     """Report content as a list of (kind, payload): ``h`` heading, ``p`` text, ``t`` table
-    (header, rows), ``img`` (caption, path)."""
+    (header, rows), ``img`` (caption, path); ``extra`` items go before the exports."""
     out: list[tuple[str, Any]] = [("h1", "adit inspection report")]
     out.append(("p", f"Run: `{r.run.run}`. Camera poses from **{r.pose_source.value}**"
                 + (" — simulator ground truth, evaluation only (no estimate in the run)."
@@ -248,6 +250,7 @@ def _lines(r: ReconstructionReport, fig_files: dict[str, str]) -> list[tuple[str
     for key, (caption, _) in FIGURES.items():
         if key in fig_files:
             out.append(("img", (caption, fig_files[key])))
+    out.extend(extra)  # e.g. the paper's figures (services.inspection.paper_report)
     ex = {k: v for k, v in dataclasses.asdict(r.exports).items() if v}
     out.append(("h2", "Exports"))
     out.append(("p", ", ".join(f"{k}: `{v}`" for k, v in ex.items())))
@@ -309,9 +312,11 @@ def _html(items) -> str:
 
 
 def write_report(report: ReconstructionReport, figs: FigureData,
-                 out_dir: str | Path) -> ReconstructionReport:
+                 out_dir: str | Path, extra: Sequence[tuple[str, Any]] = ()
+                 ) -> ReconstructionReport:
     """Figures, ``report.md``, ``report.html`` and ``report.json`` under ``out_dir``; returns
-    the report with its ``files`` (the written paths, relative to ``out_dir``)."""
+    the report with its ``files`` (the written paths, relative to ``out_dir``). ``extra``:
+    more report items (the kinds of ``_lines``), rendered before the exports."""
     out = Path(out_dir)
     (out / "figures").mkdir(parents=True, exist_ok=True)
     fig_files: dict[str, str] = {}
@@ -322,7 +327,7 @@ def write_report(report: ReconstructionReport, figs: FigureData,
     files = {"report_json": "report.json", "report_md": "report.md",
              "report_html": "report.html", **{f"figure_{k}": v for k, v in fig_files.items()}}
     report = dataclasses.replace(report, files=files)
-    items = _lines(report, fig_files)
+    items = _lines(report, fig_files, extra)
     (out / "report.md").write_text(_markdown(items))
     (out / "report.html").write_text(_html(items))
     write_json(report, out / "report.json")

@@ -177,6 +177,14 @@ def test_reconstruct_end_to_end(synth: SynthRun) -> None:
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000, fig
     assert (out / "colmap" / "sparse" / "cameras.bin").is_file()
     assert "figures/sections.png" in (out / "report.html").read_text()
+    # the paper's figures from this run (issue 16; no navigator graph recorded here)
+    page = (out / "report.html").read_text()
+    for fig in ("fig08_cameras_sparse", "fig09_matches", "fig13_confidence_model",
+                "fig14_overlap", "fig15_model", "fig20_model_views", "fig21_confidence_map",
+                "fig23_tie_points"):
+        assert (out / "figures" / "paper" / f"{fig}.png").stat().st_size > 5000, fig
+        assert f"figures/paper/{fig}.png" in page, fig
+    assert "Table 1" in page and "Table 2" in page and "nav/graph" in page  # Figs. 5-6: why
     # the paper's measures (issue 16): Eqs. 3-4 per tie point, the 50/100/200 m bins, Table 2
     pq = json.loads((out / "paper_quality.json").read_text())
     assert pq["n_points"] == r["points_sparse"] and 0 < pq["n_validated"] <= pq["n_points"]
