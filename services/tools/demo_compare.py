@@ -123,7 +123,7 @@ def _classes(p: Mapping[str, Any]) -> str:
     rows = p.get("table2") or []
     if not rows:
         return "n/a"
-    return " / ".join(f"{_num(r.get('percent')) or 0.0:.1f}" for r in rows)
+    return " / ".join(f"{_num(r.get('percentage')) or 0.0:.1f}" for r in rows)
 
 
 def _fig9(p: Mapping[str, Any]) -> str:

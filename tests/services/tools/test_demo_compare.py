@@ -26,7 +26,7 @@ def _paper_quality(bins: tuple[float, ...], majority: tuple[float | None, ...],
                       "invalidated": 50},
         "tie_points": [{"share_of_tie_points": s, "share_images_majority_validated": m}
                        for s, m in zip(bins, majority, strict=True)],
-        "table2": [{"colour": c, "percent": p}
+        "table2": [{"colour": c, "percentage": p}
                    for c, p in zip(("red", "yellow", "green", "blue"), table2, strict=True)]}
 
 
