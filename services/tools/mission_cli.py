@@ -40,7 +40,13 @@ from messages.topics import CAMERA_IMAGE
 from services.runtime.instance import instance_overrides
 from services.runtime.profile import Profile, load_profile, parse_override
 from services.tools.cli import add_instance_arg
-from services.tools.world_args import BUILT_IN, add_world_options, takeoff_overrides, world_fields
+from services.tools.world_args import (
+    BUILT_IN,
+    add_world_options,
+    anchor_rows_under_roof,
+    takeoff_overrides,
+    world_fields,
+)
 
 DEFAULT_PROFILE = Path(__file__).resolve().parents[2] / "deploy" / "mission.toml"
 PAPER_PROFILE = DEFAULT_PROFILE.with_name("paper.toml")
@@ -134,6 +140,12 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
         if spec.kind == "sim.uwb" and world.get("kind") == "mine" and "extra_layouts" in fields:
             # the mine drift is 4-5 m high: its second anchor row goes under the roof
             out[f"services.{name}.params.extra_layouts"] = [{"height_m": 3.6, "first_side": -1}]
+        elif spec.kind == "sim.uwb" and "extra_layouts" in fields:
+            # a lower section (a metro bore, a mine drift junction): its rows under its roof
+            rows = anchor_rows_under_roof(dataclasses.replace(base.world, **world),
+                                          spec.config.extra_layouts)
+            if rows is not None:
+                out[f"services.{name}.params.extra_layouts"] = rows
         if spec.kind == "sim.physics" and args.camera and "lockstep_topics" in fields:
             # the camera's frames gate the sim too, so none is skipped on a slow machine
             cam = next((c for c in base.services.values() if c.kind == "sim.camera"), None)

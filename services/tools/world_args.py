@@ -30,8 +30,8 @@ import numpy as np
 
 from domain.world import WorldKind
 
-__all__ = ["BUILT_IN", "TAKEOFF_SURVEY_STD_M", "add_world_options", "takeoff_overrides",
-           "world_fields"]
+__all__ = ["BUILT_IN", "TAKEOFF_SURVEY_STD_M", "add_world_options", "anchor_rows_under_roof",
+           "takeoff_overrides", "world_fields"]
 
 BUILT_IN = frozenset(k.value for k in WorldKind) - {WorldKind.FILE.value}
 """The built-in worlds ``--world`` names."""
@@ -126,3 +126,29 @@ def takeoff_overrides(profile: Any, tunnel: Any, user: dict[str, Any],
             if k not in user:
                 out[k] = val
     return out
+
+
+ROOF_MARGIN_M = 0.9
+"""An anchor row is moved down to this far below the lowest crown of the design [m]."""
+
+
+def anchor_rows_under_roof(world: Any, layouts: Any) -> list[dict[str, Any]] | None:
+    """The extra UWB anchor rows ``layouts`` (:class:`sim.sensors.uwb.AnchorLayout`) with any
+    row that would stand above the lowest crown of ``world``'s **design** (a 6 m metro bore, a
+    4.5 m mine drift: the highway's 5.5 m row is over their roof, and placing it failed) moved
+    down to :data:`ROOF_MARGIN_M` below it (rows that fit stay where they are); ``None`` when
+    every row fits or the world has no design (its rows are then placed on the mesh, and one
+    over the crown is an error naming it)."""
+    from domain.world import design_for
+
+    design = design_for(world)
+    if design is None or design.profiles is None:
+        return None
+    crown = min(float(np.ptp(p.points[:, 1])) for p in design.profiles.profiles)
+    rows = [dataclasses.asdict(lay) for lay in layouts]
+    moved = False
+    for row in rows:
+        if row["height_m"] > crown + 1e-6:  # above the roof: no wall there to stand on
+            row["height_m"] = round(crown - ROOF_MARGIN_M, 2)
+            moved = True
+    return rows if moved else None
