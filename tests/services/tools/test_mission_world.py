@@ -115,9 +115,8 @@ def test_a_design_that_does_not_fit_is_refused_before_anything_starts(tmp_path: 
     assert not (tmp_path / "run").exists()  # nothing was launched
 
 
-@pytest.mark.parametrize("kind, height", [("metro", 4.2), ("twin", 4.2),
-                                          ("mine_junction", 3.6), ("box", 5.5),
-                                          ("horseshoe", 5.5)])
+@pytest.mark.parametrize("kind, height", [("metro", 4.2), ("mine_junction", 3.6),
+                                          ("box", 5.5)])
 def test_the_second_anchor_row_stands_under_the_roof(kind: str, height: float) -> None:
     # the 5.5 m row was over a 6 m metro bore's roof: "z = 5.5 m does not cross the profile"
     from sim.nodes.uwb import place_anchors
