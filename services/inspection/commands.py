@@ -4,14 +4,18 @@
     Lists the run's camera frames: count, rate, path length, images per 100 m and where the
     poses come from; ``--export`` writes every frame as a file plus ``poses.csv`` and
     ``poses.json``.
-``reconstruct RUN [--threshold 0.7] [--station-spacing 5] [--section-width 1]
-[--min-coverage 0.5] [--out DIR] [--max-images N] [--truth DIR]``
+``reconstruct RUN [--threshold 0.7] [--settings FILE] [--out DIR] [--max-images N]
+[--truth DIR]``
     Selection -> SfM -> dense -> cross-sections -> evaluation -> report (``report.json``,
     ``report.md``, ``report.html``, figures, COLMAP model, PLY clouds) under ``--out`` (default
     ``RUN/reconstruction`` for a run folder, ``<file stem>_reconstruction`` beside an ``.mcap``).
     The ground truth for the evaluation (:mod:`services.inspection.truth`) is ``--truth DIR``
     (a world's export, ``adit world --out DIR``), else the run's own ``truth/`` folder (``adit
     mission`` writes it), else none: the report then has no ground-truth figures and says so.
+    The cross-section settings (station spacing, slab width, the coverage gate, ...) are the
+    documented defaults of :class:`services.inspection.sections.SectionSettings`; ``--settings
+    FILE`` reads a TOML file's ``[sections]`` table instead (the report names the file). They
+    are the measurement's, fixed before a flight, not tuned on it.
 
 Errors are one line on stderr, ``adit <command>: <step>: why``, exit status 1; no traceback.
 """
@@ -41,13 +45,10 @@ def add_reconstruct_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("run", help="run folder (*.mcap + config.json) or a .mcap recording")
     p.add_argument("--threshold", type=float, default=0.70,
                    help="minimum overlap between successive selected images (default 0.7)")
-    p.add_argument("--station-spacing", type=float, default=5.0, metavar="M",
-                   help="cross-section stations every M metres (default 5)")
-    p.add_argument("--section-width", type=float, default=1.0, metavar="M",
-                   help="thickness of each station's slab of points (default 1 m)")
-    p.add_argument("--min-coverage", type=float, default=0.5, metavar="F",
-                   help="fraction of the design perimeter a station must measure to count in "
-                        "the median area error (default 0.5)")
+    p.add_argument("--settings", default=None, metavar="FILE",
+                   help="cross-section settings: a TOML file's [sections] table (station "
+                        "spacing, slab width, coverage gate, ...; default: the documented "
+                        "defaults, services.inspection.sections.SectionSettings)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder")
     p.add_argument("--max-images", type=int, default=None, metavar="N",
                    help="use at most N selected images (the first N of the selected chain)")
@@ -111,12 +112,13 @@ def reconstruct(args: argparse.Namespace) -> int:
 
     if not 0.0 < args.threshold < 1.0:
         return _fail("reconstruct", f"--threshold must be in (0, 1), got {args.threshold}")
-    if args.station_spacing <= 0:
-        return _fail("reconstruct", "--station-spacing must be positive")
-    if not 0.0 <= args.min_coverage <= 1.0:
-        return _fail("reconstruct", "--min-coverage must be within 0..1")
-    if not args.section_width > 0:
-        return _fail("reconstruct", "--section-width must be positive")
+    from services.inspection.sections import SectionSettings, settings_from_file
+
+    try:
+        sections = (settings_from_file(args.settings) if args.settings
+                    else SectionSettings())
+    except ValueError as exc:
+        return _fail("reconstruct", f"settings: {exc}")
     if args.max_images is not None and args.max_images < 2:
         return _fail("reconstruct", "--max-images must be at least 2")
     progress = not args.no_progress
@@ -133,9 +135,8 @@ def reconstruct(args: argparse.Namespace) -> int:
     p = Path(args.run)
     out = Path(args.out) if args.out else (
         p / "reconstruction" if p.is_dir() else p.with_name(p.stem + "_reconstruction"))
-    opt = PipelineOptions(threshold=args.threshold, station_spacing=args.station_spacing,
-                          section_width_m=args.section_width,
-                          min_section_coverage=args.min_coverage,
+    opt = PipelineOptions(threshold=args.threshold, sections=sections,
+                          settings_source=str(args.settings) if args.settings else "defaults",
                           max_images=args.max_images, progress=progress)
     try:
         rep = run_pipeline(run, out, opt, truth)
@@ -155,8 +156,14 @@ def reconstruct(args: argparse.Namespace) -> int:
           f"{rep.points_dense} dense points")
     gt = (f"c2m median {f(rep.c2m_median_m)} m, F@5cm {f(rep.fscore_5cm)}"
           if rep.groundtruth_source else "no ground truth")
-    print(f"reprojection RMS median {f(rep.reproj_rms_px_median)} px; area error median "
-          f"{f(rep.area_error_pct_median)} % (dense), LiDAR "
-          f"{f(rep.area_error_pct_median_lidar)}; {gt}")
+    print(f"reprojection RMS median {f(rep.reproj_rms_px_median)} px; "
+          f"{rep.stations_counted} station(s) measured ({rep.stations_not_measured} of the "
+          f"flown stretch not), coverage min {f(rep.coverage_min)}; area vs design median "
+          f"{f(rep.area_vs_design_pct_median)} %")
+    print(f"area error vs the as-built truth: median {f(rep.area_error_pct_median)} %, p95 "
+          f"{f(rep.area_error_pct_p95)} %, max {f(rep.area_error_pct_max)} % (dense), LiDAR "
+          f"median {f(rep.area_error_pct_median_lidar)}; {gt}")
+    for w in rep.warnings:
+        print(f"warning: {w}")
     print(f"report: {out / 'report.html'} ({time.perf_counter() - t0:.1f} s)")
     return 0

@@ -11,6 +11,12 @@ Pure geometry (no bus, no clock).
 * **Profile distance** (:func:`profile_distance`): for swept tunnels, the signed distance to the
   design profile in section coordinates (``centreline.world_to_section``) — cheaper, and exact
   for a constant section on a straight alignment.
+* **True section area** (:func:`true_section_areas`): the as-built mesh cut by the section
+  plane of a station (the same plane the measurement cuts, from the design centreline), the
+  cut's segments chained into closed loops and the largest loop's shoelace area (scene items
+  inside the bore, a wire or a parked van, make smaller loops); averaged over planes across
+  the measurement's slab. This is what a measured area is scored against (adit's accuracy);
+  the measurement never sees it.
 * **Metrics** (:func:`compare_to_mesh`), at thresholds ``tau`` (default 2, 5, 10 cm):
   *accuracy* (precision) = fraction of reconstructed points within ``tau`` of the GT surface;
   *completeness* (recall) = fraction of GT surface samples (uniform by area, seeded, optionally
@@ -33,6 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import cKDTree
 
 from domain.meshio import TriangleMesh
+from domain.profiles import polygon_area
 
 __all__ = [
     "GroundTruthComparison",
@@ -42,6 +49,8 @@ __all__ = [
     "fscore",
     "profile_distance",
     "sample_mesh_surface",
+    "section_of_mesh",
+    "true_section_areas",
 ]
 
 DEFAULT_TAUS_M = (0.02, 0.05, 0.10)
@@ -336,3 +345,104 @@ def compare_to_mesh(
     return GroundTruthComparison(
         len(pts), len(gt), taus, acc, comp, f, _stats(d), _stats(dg[np.isfinite(dg)])
     )
+
+
+def section_of_mesh(
+    mesh: TriangleMesh, centreline, station: float, *, reach_m: float = 30.0
+) -> list[NDArray[np.float64]]:
+    """The closed loops ``[(K, 2), ...]`` (section ``y, z`` [m]) where the plane of ``station``
+    (normal: the ``centreline``'s tangent there) cuts ``mesh``, largest area first; only faces
+    within ``reach_m`` of the plane's origin (a curved tunnel meets the plane again far away).
+    Open chains (a mesh ending in the plane) are dropped."""
+    o, rot = centreline.frame(float(station))
+    t, left, up = rot[:, 0], rot[:, 1], rot[:, 2]
+    v = mesh.vertices
+    near_v = np.linalg.norm(v - o, axis=1) <= reach_m
+    f = mesh.faces[near_v[mesh.faces].all(axis=1)]
+    if len(f) == 0:
+        return []
+    d = (v - o) @ t
+    d = np.where(d == 0.0, 1e-12, d)  # a vertex in the plane counts as in front of it
+    df = d[f]
+    cross = (df.min(axis=1) < 0) & (df.max(axis=1) > 0)
+    f, df = f[cross], df[cross]
+    # every crossing face has exactly two edges with a sign change
+    ends = []
+    for e0, e1 in ((0, 1), (1, 2), (2, 0)):
+        ch = (df[:, e0] < 0) != (df[:, e1] < 0)
+        a, b = v[f[:, e0]], v[f[:, e1]]
+        da, db = df[:, e0], df[:, e1]
+        # the same point for every face sharing the edge (seam vertices may be duplicated):
+        # order each edge's ends by their coordinates before interpolating
+        swap = (b[:, 0] < a[:, 0]) | ((b[:, 0] == a[:, 0]) & (
+            (b[:, 1] < a[:, 1]) | ((b[:, 1] == a[:, 1]) & (b[:, 2] < a[:, 2]))))
+        a2 = np.where(swap[:, None], b, a)
+        b2 = np.where(swap[:, None], a, b)
+        da2 = np.where(swap, db, da)
+        db2 = np.where(swap, da, db)
+        with np.errstate(divide="ignore", invalid="ignore"):  # edges without a crossing
+            p = a2 + (b2 - a2) * (da2 / (da2 - db2))[:, None]
+        ends.append((ch, p))
+    chm = np.stack([c for c, _ in ends], axis=1)  # (F, 3)
+    pp = np.stack([p for _, p in ends], axis=1)  # (F, 3, 3)
+    first = np.argmax(chm, axis=1)
+    second = 2 - np.argmax(chm[:, ::-1], axis=1)
+    rows = np.arange(len(f))
+    p0, p1 = pp[rows, first], pp[rows, second]
+    yz0 = np.column_stack([(p0 - o) @ left, (p0 - o) @ up])
+    yz1 = np.column_stack([(p1 - o) @ left, (p1 - o) @ up])
+    q0 = [tuple(k) for k in np.round(yz0 / 1e-6).astype(np.int64)]
+    q1 = [tuple(k) for k in np.round(yz1 / 1e-6).astype(np.int64)]
+    adj: dict[tuple, list[int]] = {}
+    for i, (ka, kb) in enumerate(zip(q0, q1, strict=True)):
+        adj.setdefault(ka, []).append(i)
+        adj.setdefault(kb, []).append(i)
+    used = np.zeros(len(f), dtype=bool)
+    loops = []
+    for i0 in range(len(f)):
+        if used[i0]:
+            continue
+        used[i0] = True
+        chain, start, cur, closed = [yz0[i0]], q0[i0], q1[i0], False
+        while True:
+            if cur == start:
+                closed = True
+                break
+            nxt = [j for j in adj.get(cur, []) if not used[j]]
+            if not nxt:
+                break
+            j = nxt[0]
+            used[j] = True
+            if q0[j] == cur:
+                chain.append(yz0[j])
+                cur = q1[j]
+            else:
+                chain.append(yz1[j])
+                cur = q0[j]
+        if closed and len(chain) >= 3:
+            loops.append(np.array(chain))
+    loops.sort(key=lambda lp: -abs(polygon_area(lp)))
+    return loops
+
+
+def true_section_areas(
+    mesh: TriangleMesh,
+    centreline,
+    stations: ArrayLike,
+    *,
+    slab_width_m: float = 1.0,
+    n_planes: int = 5,
+) -> NDArray[np.float64]:
+    """The as-built section area [m²] per station ``(S,)``: the mean over ``n_planes`` planes
+    spread evenly across the slab ``station +- slab_width_m / 2`` of the largest loop's area
+    (:func:`section_of_mesh`); ``nan`` where no plane cuts a closed loop."""
+    out = []
+    offs = (np.arange(n_planes) + 0.5) / n_planes - 0.5
+    for s in np.asarray(stations, dtype=np.float64).ravel():
+        areas = []
+        for o in offs * slab_width_m:
+            loops = section_of_mesh(mesh, centreline, float(s + o))
+            if loops:
+                areas.append(abs(polygon_area(loops[0])))
+        out.append(float(np.mean(areas)) if areas else float("nan"))
+    return np.asarray(out)

@@ -50,16 +50,25 @@ Confidence of the surface (after the paper's Table 2)
     tracks).
 
 Cross-sections: on the **dense** cloud (photogrammetric surface) at stations every
-``station_spacing`` m; stations whose measured coverage of the design perimeter is below
-``min_section_coverage``, or outside the flown stretch (first to last registered camera), are
-listed but left out of the median |area error| (their area would be mostly the design's, or
-seen only from afar). When the run has LiDAR scans the dense cloud is first put on the LiDAR's
-scale by a similarity ICP (:mod:`services.inspection.register`): the SfM model is metric only
-through the position priors, and a 0.15 % scale error from the estimate's along-track error is
-0.3 % of area; the points stay photogrammetric. The figure on the priors' scale is kept as
-``area_error_pct_median_prior_scale``. The LiDAR figure is computed the same way from the run's
-scans placed with the body poses (estimate, else truth: ``run.body_pose_source`` says which)
-when the run has scans, else "n/a".
+``station_spacing_m`` (:class:`~services.inspection.sections.SectionSettings`, frozen defaults
+or a settings file, recorded in the report). A station whose coverage of the design perimeter
+fails the gate is *not measured* (no area); unmeasured sectors are gaps, reported and drawn,
+never filled with the design. Stations outside the flown stretch (first to last registered
+camera) are listed but not counted. When the run has LiDAR scans the dense cloud is first put
+on the LiDAR's scale by a similarity ICP (:mod:`services.inspection.register`): the SfM model
+is metric only through the position priors, and a 0.15 % scale error from the estimate's
+along-track error is 0.3 % of area; the points stay photogrammetric. The scale's uncertainty
+(the fit's block spread, its convergence, the priors' along-track scale) is in ``scale``, and
+a fit that did not converge is a warning, not a silent number. The figure on the priors'
+scale is kept as ``area_error_pct_median_prior_scale``. The LiDAR figure is computed the same
+way from the run's scans placed with the body poses (estimate, else truth:
+``run.body_pose_source`` says which) when the run has scans, else "n/a".
+
+Two separate things per station: the measured area against the design (``area_vs_design_pct``,
+``deviation_vs_design_m``: the finding a real report shows) and, in simulation, the measured
+area against the **true as-built** section cut from the world's mesh
+(:func:`~services.inspection.groundtruth.true_section_areas`; ``area_error_pct``: adit's
+accuracy). The truth enters in the evaluation stage only, after every measurement is made.
 
 Image selection: geometric (rays cast against the design surface,
 :func:`~services.inspection.design.design_surface`) when the run has a design, else from the
@@ -111,12 +120,14 @@ from services.inspection.results import (
     DistanceStats,
     Exports,
     FigureData,
+    GapResult,
     GroundTruthResult,
     LidarRegistration,
     PerImageResult,
     PoseSource,
     ReconstructionReport,
     RunSummary,
+    ScaleUncertainty,
     SelectionSummary,
     StationResult,
     Surfaces,
@@ -124,6 +135,7 @@ from services.inspection.results import (
     TieBin,
     TiePoints,
 )
+from services.inspection.sections import SectionSettings
 from services.inspection.truth import GroundTruth
 from services.runtime.results import write_json
 
@@ -136,6 +148,7 @@ __all__ = [
     "export_images",
     "load_run",
     "run_pipeline",
+    "scale_uncertainty",
     "tie_points_vs_distance",
 ]
 
@@ -555,14 +568,12 @@ def lidar_world_cloud(run: RunData, voxel_m: float = 0.05) -> NDArray[np.float64
 
 @dataclass
 class PipelineOptions:
-    """``threshold``: selection overlap; ``station_spacing`` [m]; ``max_images``: keep at most
-    this many selected images (a prefix of the selected chain, so the overlap guarantee holds;
-    ``None``: all); ``section_width_m``: thickness of each station's slab of points [m] (1 m:
-    ~20 dense points per 1-degree bin at 5 cm voxels; 0.5 m gave 0.24 % instead of 0.18 %
-    median |area error| on the demo flight); ``prior_sigma_m``: std of the position priors;
-    ``min_section_coverage``: stations below it are left out of the area-error median (0.5: a
-    station with less than half of its perimeter measured is mostly the design's area; at 0.3
-    the demo's first station, 32 % covered, counted with +0.48 %);
+    """``threshold``: selection overlap; ``max_images``: keep at most this many selected
+    images (a prefix of the selected chain, so the overlap guarantee holds; ``None``: all);
+    ``sections``: the cross-section measurement's settings (station spacing, slab width, the
+    coverage gate, ...: :class:`~services.inspection.sections.SectionSettings`, frozen
+    defaults; never chosen per flight) and ``settings_source`` (where they come from, in the
+    report: ``defaults`` or the settings file); ``prior_sigma_m``: std of the position priors;
     ``dense_scale`` / ``dense_planes``: dense matching image scale / depth planes;
     ``n_gt_samples``: ground-truth surface samples;
     ``image_window``: pairs compared by the image-based fallback selection;
@@ -570,11 +581,10 @@ class PipelineOptions:
     :mod:`services.inspection.register`) when the run has scans."""
 
     threshold: float = 0.70
-    station_spacing: float = 5.0
-    section_width_m: float = 1.0
     max_images: int | None = None
+    sections: SectionSettings = field(default_factory=SectionSettings)
+    settings_source: str = "defaults"
     prior_sigma_m: float = 0.1
-    min_section_coverage: float = 0.5
     dense_scale: float = 0.5
     dense_planes: int = 96
     n_gt_samples: int = 100_000
@@ -664,7 +674,11 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
     from domain.meshio import write_point_cloud_ply
     from services.inspection import report as report_mod
     from services.inspection.dense import DenseOptions, dense_cloud
-    from services.inspection.groundtruth import compare_to_mesh, sample_mesh_surface
+    from services.inspection.groundtruth import (
+        compare_to_mesh,
+        sample_mesh_surface,
+        true_section_areas,
+    )
     from services.inspection.reconstruct import FrameInput, ReconstructOptions, reconstruct
     from services.inspection.register import register_similarity
     from services.inspection.sections import measure_sections
@@ -685,7 +699,7 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
     def cut(points: NDArray[np.float64]) -> list:
         assert design is not None
         return measure_sections(points, design.centreline, design.profiles,
-                                spacing=opt.station_spacing, half_width=0.5 * opt.section_width_m)
+                                settings=opt.sections)
     st = _Stages(opt.progress)
     try:
         # -------------------------------------------------------------- selection
@@ -761,7 +775,16 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                     design_area = float(np.median(design.profiles.areas()))
         # -------------------------------------------------------------- ground truth
         gt_dense = gt_sparse = gt_stretch = None
+        true_areas: dict[float, float] = {}
         with st.stage("groundtruth"):
+            if truth is not None and design is not None:
+                # the as-built section in the measurement's own planes (the design
+                # centreline's), for every station any surface measured
+                st_all = sorted({m.station for m in (*sections, *lidar_sections,
+                                                     *sections_prior)})
+                areas = true_section_areas(truth.mesh, design.centreline, st_all,
+                                           slab_width_m=opt.sections.slab_width_m)
+                true_areas = dict(zip(st_all, (float(a) for a in areas), strict=True))
             if truth is not None:
                 # the stretch the dense cloud covers, in the true centreline's stations
                 s_d, _ = truth.centreline.world_to_section(dense.points)
@@ -797,7 +820,9 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
                 groundtruth_source=str(truth.source) if truth is not None else None,
                 groundtruth_stretch=gt_stretch, sections=sections,
                 lidar_sections=lidar_sections, sections_prior=sections_prior,
-                design_area=design_area, flown=flown, gt_dense=gt_dense, gt_sparse=gt_sparse,
+                design_area=design_area, flown=flown, true_areas=true_areas,
+                prior_scale_sigma=_prior_scale_sigma(res, chosen, design),
+                gt_dense=gt_dense, gt_sparse=gt_sparse,
                 ties=ties, conf=conf, cent=cent,
                 exports=Exports(colmap_model=str(res.model_dir), sparse_ply=str(res.sparse_ply),
                                 dense_ply=str(dense.ply) if dense.ply else None,
@@ -821,11 +846,6 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
     return rep
 
 
-def _median(v) -> float | None:
-    a = np.asarray([x for x in v if x is not None and np.isfinite(x)], dtype=np.float64)
-    return float(np.median(a)) if len(a) else None
-
-
 def _r(v, n=4):
     return None if v is None or not np.isfinite(v) else round(float(v), n)
 
@@ -840,20 +860,141 @@ def _selection_summary(sel, method: str, idx: list[int], succ: NDArray) -> Selec
         successive_overlaps=tuple(round(float(v), 4) for v in succ))
 
 
-def _sections_block(sections, min_cov: float, flown: tuple[float, float] | None = None
-                    ) -> tuple[tuple[StationResult, ...], float | None]:
-    """Rows for the report and the median |area error| over the stations that count: measured,
-    covered at least ``min_cov`` of the design perimeter, and (when known) inside the
-    ``flown`` stretch of stations between the first and the last registered camera (a station
-    beyond the landing point is seen only from afar, at a grazing angle)."""
-    rows, used = [], []
+def _pct_stats(v) -> tuple[float | None, float | None, float | None]:
+    """Median, p95 and max of ``|v|`` (``None`` for none)."""
+    a = np.abs(np.asarray([x for x in v if x is not None and np.isfinite(x)], dtype=np.float64))
+    if not len(a):
+        return None, None, None
+    return float(np.median(a)), float(np.percentile(a, 95)), float(a.max())
+
+
+@dataclass(frozen=True)
+class _Block:
+    """A surface's station rows and their statistics (see :func:`_sections_block`)."""
+
+    rows: tuple[StationResult, ...]
+    error: tuple[float | None, float | None, float | None]
+    vs_design_median: float | None
+    counted: int
+    not_measured: int
+    coverage_min: float | None
+    coverage_median: float | None
+    sector_min: dict[str, float] | None
+    deviation_max_abs: float | None
+
+
+def _sections_block(sections, flown: tuple[float, float] | None = None,
+                    true_areas: dict[float, float] | None = None) -> _Block:
+    """Rows for the report and their statistics. A station *counts* when it is measured
+    (passed the gate) and, when known, inside the ``flown`` stretch of stations between the
+    first and the last registered camera (a station beyond the landing point is seen only
+    from afar, at a grazing angle). ``true_areas`` (station -> the as-built section's area,
+    evaluation only) gives each row its error against the truth; the error statistics are
+    over the counted stations. Coverage statistics are over the stations of the flown
+    stretch, measured or not (what the flight failed to see counts against it)."""
+    truths = true_areas or {}
+    rows, err, vsd, cov, sectors, dev = [], [], [], [], [], []
+    not_measured = 0
     for m in sections:
         inside = flown is None or flown[0] <= m.station <= flown[1]
-        counts = bool(np.isfinite(m.area) and m.coverage >= min_cov and inside)
+        counts = bool(m.area_measured and inside)
+        d = m.to_dict()
+        gaps = tuple(GapResult(**g) for g in d.pop("gaps"))
+        a_true = truths.get(m.station)
+        a_true = a_true if a_true is not None and np.isfinite(a_true) else None
+        e = (100.0 * (m.area - a_true) / a_true) if (a_true and m.area_measured) else None
+        rows.append(StationResult(
+            **d, gaps=gaps, in_flown_stretch=inside, counted=counts,
+            true_area_m2=_r(a_true), area_error_pct=_r(e),
+            true_area_vs_design_pct=_r(100.0 * (a_true - m.design_area) / m.design_area)
+            if a_true else None))
+        if inside:
+            cov.append(m.coverage)
+            sectors.append(m.coverage_by_sector)
+            not_measured += not m.area_measured
         if counts:
-            used.append(abs(m.area_error_pct))
-        rows.append(StationResult(**m.to_dict(), in_flown_stretch=inside, used_in_median=counts))
-    return tuple(rows), _median(used)
+            err.append(e)
+            vsd.append(m.area_vs_design_pct)
+            if m.stats:
+                dev.append(max(abs(m.stats["min"]), abs(m.stats["max"])))
+    sector_min = ({k: round(min(s[k] for s in sectors), 4) for k in sectors[0]}
+                  if sectors else None)
+    return _Block(tuple(rows), _pct_stats(err), _pct_stats(vsd)[0],
+                  sum(r.counted for r in rows), not_measured,
+                  _r(min(cov)) if cov else None, _r(float(np.median(cov))) if cov else None,
+                  sector_min, _r(max(dev)) if dev else None)
+
+
+def _prior_scale_sigma(res, chosen: list[Frame], design: RunDesign | None) -> float | None:
+    """Along-track scale uncertainty from the priors (relative): the along-track residual of
+    the registered SfM centres to their position priors, over the spread of their stations,
+    ``rms / sqrt(sum (s - mean s)^2)`` (the standard error of a scale fitted to independent
+    along-track errors). ``None`` with fewer than 3 registered images."""
+    priors = {f.name: f.position_w_m for f in chosen}
+    names = [n for n in res.registered if n in priors]
+    if len(names) < 3:
+        return None
+    c = np.array([res.per_image[n].centre_w_m for n in names], dtype=np.float64)
+    p = np.array([priors[n] for n in names], dtype=np.float64)
+    if design is not None:
+        s_c, _ = design.centreline.world_to_section(c)
+        s_p, _ = design.centreline.world_to_section(p)
+    else:
+        from services.inspection.reconstruct import fit_line
+
+        _, axis = fit_line(p)
+        s_c, s_p = c @ axis, p @ axis
+    resid = s_c - s_p
+    spread = float(np.sum((s_p - s_p.mean()) ** 2))
+    if spread <= 0:
+        return None
+    return float(np.sqrt(np.mean((resid - resid.mean()) ** 2)) / np.sqrt(spread))
+
+
+def scale_uncertainty(registration: LidarRegistration | None, prior_sigma: float | None,
+                        has_lidar: bool) -> tuple[ScaleUncertainty, list[str]]:
+    """The report's ``scale`` block and the warnings about the scale (see
+    :class:`~services.inspection.results.ScaleUncertainty`)."""
+    warn: list[str] = []
+    prior_pct = None if prior_sigma is None else 100.0 * prior_sigma
+    if registration is not None and registration.status == "registered":
+        sigma = registration.scale_sigma_pct
+        ok = bool(registration.converged)
+        if not ok:
+            warn.append(
+                f"the LiDAR registration did not converge in {registration.iterations} "
+                f"iterations (last scale step {_fmt_pct(registration.last_step_scale_pct)}): "
+                f"the metric scale is uncertain by at least that much")
+        if (ok and sigma is not None and prior_pct is not None
+                and registration.scale_change_pct is not None
+                and abs(registration.scale_change_pct) > 3.0 * max(prior_pct, 1e-9)):
+            warn.append(
+                f"the LiDAR fit changed the priors' scale by {registration.scale_change_pct:+.3f}"
+                f" %, more than 3 x their along-track uncertainty ({prior_pct:.3f} %): the "
+                "position priors drifted along the track")
+        return ScaleUncertainty(
+            source="lidar", sigma_pct=_r(sigma, 5),
+            area_sigma_pct=_r(2.0 * sigma, 5) if sigma is not None else None,
+            prior_scale_sigma_pct=_r(prior_pct, 5),
+            lidar_vs_prior_scale_pct=registration.scale_change_pct,
+            converged=registration.converged, ok=ok), warn
+    if registration is not None:
+        warn.append(f"the LiDAR registration failed ({registration.status}): the metric "
+                    "scale is the position priors' only")
+    elif has_lidar:
+        warn.append("the LiDAR registration is off: the metric scale is the position "
+                    "priors' only")
+    else:
+        warn.append("no LiDAR scans in the run: the metric scale is the position priors' only")
+    return ScaleUncertainty(
+        source="priors", sigma_pct=_r(prior_pct, 5),
+        area_sigma_pct=_r(2.0 * prior_pct, 5) if prior_pct is not None else None,
+        prior_scale_sigma_pct=_r(prior_pct, 5), lidar_vs_prior_scale_pct=None,
+        converged=None, ok=registration is None or registration.status == "registered"), warn
+
+
+def _fmt_pct(v: float | None) -> str:
+    return "n/a" if v is None else f"{v:+.4f} %"
 
 
 def _groundtruth(g) -> GroundTruthResult | None:
@@ -874,13 +1015,21 @@ def _build_report(run: RunData, selection: SelectionSummary, sel, chosen: list[F
                   groundtruth_source: str | None,
                   groundtruth_stretch: tuple[float, float] | None, sections: list,
                   lidar_sections: list, sections_prior: list, design_area: float | None,
-                  flown: tuple[float, float] | None, gt_dense, gt_sparse, ties: TiePoints,
+                  flown: tuple[float, float] | None, true_areas: dict[float, float],
+                  prior_scale_sigma: float | None, gt_dense, gt_sparse, ties: TiePoints,
                   conf: ConfidenceSummary, cent: CentringSeries, exports: Exports,
                   timings: dict) -> ReconstructionReport:
     rms = [s.rms_reprojection_px for s in res.per_image.values()]
-    rows, med = _sections_block(sections, opt.min_section_coverage, flown)
-    lrows, lmed = _sections_block(lidar_sections, opt.min_section_coverage, flown)
-    _, pmed = _sections_block(sections_prior, opt.min_section_coverage, flown)
+    dense_b = _sections_block(sections, flown, true_areas)
+    lidar_b = _sections_block(lidar_sections, flown, true_areas)
+    prior_b = _sections_block(sections_prior, flown, true_areas)
+    scale, warnings = scale_uncertainty(registration, prior_scale_sigma,
+                                          has_lidar=bool(run.lidar))
+    if sections and dense_b.not_measured:
+        warnings.append(
+            f"{dense_b.not_measured} station(s) of the flown stretch not measured (coverage "
+            f"below {opt.sections.min_coverage:.0%} of the perimeter or a gap longer than "
+            f"{opt.sections.max_gap_m:g} m): no area is given for them")
     gtd, gts = _groundtruth(gt_dense), _groundtruth(gt_sparse)
 
     def c2m(key: str) -> float | None:
@@ -930,15 +1079,26 @@ def _build_report(run: RunData, selection: SelectionSummary, sel, chosen: list[F
         centre_rms_to_prior_m=_r(res.centre_rms_to_prior_m),
         roll_fix_deg=_r(res.roll_fix_deg, 3),
         attitude_rms_deg=_r(res.attitude_rms_deg, 3),
+        warnings=tuple(warnings),
+        scale=scale,
         design_area_m2=_r(design_area),
-        station_spacing_m=opt.station_spacing,
-        section_width_m=opt.section_width_m,
-        stations=rows,
-        area_error_pct_median=_r(med),
-        area_error_pct_median_prior_scale=_r(pmed) if sections_prior else NA,
+        measurement_settings=opt.sections.to_dict(),
+        measurement_settings_source=opt.settings_source,
+        stations=dense_b.rows,
+        stations_counted=dense_b.counted,
+        stations_not_measured=dense_b.not_measured,
+        coverage_min=dense_b.coverage_min,
+        coverage_median=dense_b.coverage_median,
+        coverage_by_sector_min=dense_b.sector_min,
+        area_vs_design_pct_median=_r(dense_b.vs_design_median),
+        deviation_vs_design_m_max_abs=dense_b.deviation_max_abs,
+        area_error_pct_median=_r(dense_b.error[0]),
+        area_error_pct_p95=_r(dense_b.error[1]),
+        area_error_pct_max=_r(dense_b.error[2]),
+        area_error_pct_median_prior_scale=_r(prior_b.error[0]) if sections_prior else NA,
         flown_stretch_m=(_r(flown[0], 2), _r(flown[1], 2)) if flown else None,
-        area_error_pct_median_lidar=_r(lmed) if lidar_sections else NA,
-        stations_lidar=lrows if lidar_sections else NA,
+        area_error_pct_median_lidar=_r(lidar_b.error[0]) if lidar_sections else NA,
+        stations_lidar=lidar_b.rows if lidar_sections else NA,
         c2m_median_m=_r(c2m("median"), 5),
         c2m_p95_m=_r(c2m("p95"), 5),
         fscore_2cm=_r(fs("2cm")),

@@ -14,6 +14,19 @@ keeps the ``trim`` fraction of smallest point-to-plane residuals, and solves the
 7-parameter least-squares problem (rotation vector, translation, scale change) for the update.
 A tunnel is a long, nearly uniform tube: sliding along its axis is nearly unobservable (and
 irrelevant for cross-sections), the cross-section fixes the scale and the roll.
+
+Convergence: the fit has converged when one iteration's update is below ``tol_scale`` in scale,
+``tol_rot_rad`` in rotation and ``tol_m`` in translation (each settled well below what a
+cross-section can see: 1e-5 of scale is 0.002 % of area); otherwise it stops after
+``max_iter`` with ``converged = False`` and :attr:`Similarity.last_step_scale` says how far from
+settled it was. The axial translation is not held to ``tol_m`` (the tube slides freely along
+its axis and nothing measured depends on it).
+
+Scale uncertainty (:attr:`Similarity.scale_sigma`): at the final transform the kept pairs are
+split into ``n_blocks`` blocks along the cloud's main axis and the same 7-parameter update is
+solved on each block alone; the standard error of the fitted scale is ``std(block scales) /
+sqrt(n_blocks)``. Neighbouring points of a dense cloud are not independent, so the formal
+least-squares error would be far too small; whole blocks of tunnel are closer to independent.
 """
 
 from __future__ import annotations
@@ -42,6 +55,11 @@ class Similarity:
     pairs: int
     iterations: int
     converged: bool
+    last_step_scale: float = math.nan
+    """Relative scale change of the last iteration (``ds``)."""
+    scale_sigma: float = math.nan
+    """Standard error of :attr:`scale` (relative, see the module docstring); ``nan`` when the
+    blocks could not be fitted."""
 
     def apply(self, points: ArrayLike) -> NDArray[np.float64]:
         x = np.asarray(points, dtype=np.float64)
@@ -58,7 +76,13 @@ class Similarity:
                 "rotation_deg": round(self.rotation_deg, 4),
                 "translation_m": [round(float(v), 4) for v in self.translation_m],
                 "rms_m": round(self.rms_m, 4), "pairs": self.pairs,
-                "iterations": self.iterations, "converged": self.converged}
+                "iterations": self.iterations, "converged": self.converged,
+                "last_step_scale_pct": _pct(self.last_step_scale),
+                "scale_sigma_pct": _pct(self.scale_sigma)}
+
+
+def _pct(v: float) -> float | None:
+    return round(100.0 * float(v), 5) if math.isfinite(v) else None
 
 
 def estimate_normals(points: ArrayLike, k: int = 12) -> NDArray[np.float64]:
@@ -83,7 +107,10 @@ def register_similarity(
     trim: float = 0.9,
     max_iter: int = 30,
     sample: int = 200_000,
-    tol: float = 1e-7,
+    tol_scale: float = 1e-5,
+    tol_rot_rad: float = 1e-5,
+    tol_m: float = 1e-4,
+    n_blocks: int = 6,
     seed: int = 0,
 ) -> Similarity:
     """Similarity that maps ``source (N, 3)`` onto ``target (M, 3)`` (both [m], roughly aligned
@@ -102,8 +129,12 @@ def register_similarity(
     normals = estimate_normals(tgt)
     tree = cKDTree(tgt)
     c = src.mean(axis=0)
+    # the cloud's main (tunnel) axis: the axial translation is free
+    _, _, vt = np.linalg.svd(src - c, full_matrices=False)
+    axis = vt[0]
     s, r, t = 1.0, np.eye(3), np.zeros(3)
-    rms, pairs, converged, iterations = math.nan, 0, False, 0
+    rms, pairs, converged, iterations, ds = math.nan, 0, False, 0, math.nan
+    a = res = u = np.zeros((0, 7))
     for iterations in range(1, max_iter + 1):  # noqa: B007 - reported after the loop
         x = s * (src - c) @ r.T + c + t
         d, j = tree.query(x, distance_upper_bound=max_dist_m)
@@ -124,7 +155,30 @@ def register_similarity(
         # compose: x'' = (1 + ds) dR (x' - c) + c + dt
         s, r, t = s * (1.0 + ds), dr @ r, (1.0 + ds) * dr @ t + dt
         rms, pairs = float(np.sqrt(np.mean(res**2))), len(res)
-        if float(np.linalg.norm(sol)) < tol:
+        dt_cross = dt - (dt @ axis) * axis
+        if (abs(ds) < tol_scale and float(np.linalg.norm(w)) < tol_rot_rad
+                and float(np.linalg.norm(dt_cross)) < tol_m):
             converged = True
             break
-    return Similarity(s, r, t, c, rms, pairs, iterations, converged)
+    return Similarity(s, r, t, c, rms, pairs, iterations, converged, last_step_scale=ds,
+                      scale_sigma=_block_scale_sigma(a, res, u @ axis, n_blocks))
+
+
+def _block_scale_sigma(a: NDArray[np.float64], res: NDArray[np.float64],
+                       along: NDArray[np.float64], n_blocks: int) -> float:
+    """Standard error of the scale from the update solved on ``n_blocks`` along-track blocks
+    of the last iteration's pairs (rows of ``a``, residuals ``res``, positions ``along``)."""
+    if n_blocks < 2 or len(res) < 100 * n_blocks:
+        return math.nan
+    edges = np.quantile(along, np.linspace(0.0, 1.0, n_blocks + 1))
+    which = np.clip(np.searchsorted(edges, along, side="right") - 1, 0, n_blocks - 1)
+    scales = []
+    for b in range(n_blocks):
+        m = which == b
+        if m.sum() < 100:
+            continue
+        sol, *_ = np.linalg.lstsq(a[m], -res[m], rcond=None)
+        scales.append(float(sol[6]))
+    if len(scales) < 2:
+        return math.nan
+    return float(np.std(scales, ddof=1) / math.sqrt(len(scales)))

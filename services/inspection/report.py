@@ -40,7 +40,8 @@ __all__ = ["REQUIRED_KEYS", "write_report"]
 REQUIRED_KEYS = (
     "schema_version", "images_total", "images_selected", "overlap_min", "registered_images",
     "points_sparse", "reproj_rms_px_median", "design_area_m2", "stations",
-    "area_error_pct_median", "c2m_median_m", "fscore_5cm",
+    "area_error_pct_median", "area_error_pct_p95", "area_error_pct_max", "coverage_min",
+    "area_vs_design_pct_median", "warnings", "scale", "c2m_median_m", "fscore_5cm",
 )
 """Keys every ``report.json`` has (null where a figure could not be computed)."""
 
@@ -86,14 +87,31 @@ def _fig_sections(figs: FigureData, path: Path) -> None:
         design = np.column_stack([m.centre[0] + m.design_radius * np.cos(th),
                                   m.centre[1] + m.design_radius * np.sin(th)])
         ax.plot(*np.vstack([design, design[:1]]).T, "k-", lw=1, label="design")
-        poly = np.vstack([m.polygon, m.polygon[:1]])
-        ax.plot(*poly.T, "r-", lw=0.8, label="measured (dense)")
         meas = m.measured
+        # the measured lining, solid where measured, dotted across the gaps (interpolated
+        # between measured ends, never the design's); each gap marked on the design line
+        poly = np.vstack([m.polygon, m.polygon[:1]])
+        if m.area_measured:  # the interpolated chords, only where the gaps passed the gate
+            ax.plot(*poly.T, "r:", lw=0.8)
+        solid = np.where(np.r_[meas, meas[:1]], poly.T, np.nan)
+        ax.plot(*solid, "r-", lw=0.9, label="measured (dense)")
         ax.plot(m.centre[0] + m.radius[meas] * np.cos(th[meas]),
                 m.centre[1] + m.radius[meas] * np.sin(th[meas]), "r.", ms=2)
+        for k, g in enumerate(m.gaps):
+            ext = np.mod(g.end_deg - g.start_deg, 360.0) or 360.0  # all round: 360
+            a = np.deg2rad(np.linspace(g.start_deg, g.start_deg + ext, 60))
+            rd = np.interp(np.mod(np.rad2deg(a), 360.0), m.angles_deg, m.design_radius,
+                           period=360.0)
+            ax.plot(m.centre[0] + 1.06 * rd * np.cos(a), m.centre[1] + 1.06 * rd * np.sin(a),
+                    "-", color="orange", lw=3, label="gap (not measured)" if k == 0 else None)
+        if m.area_measured:
+            head = f"area vs design {m.area_vs_design_pct:+.2f} %"
+        else:
+            head = "not measured"
         ax.set_aspect("equal")
-        ax.set_title(f"s = {m.station:.1f} m, area err {m.area_error_pct:+.1f} %\n"
-                     f"coverage {m.coverage:.0%}", fontsize=9)
+        ax.set_title(f"s = {m.station:.1f} m, {head}\n"
+                     f"coverage {m.coverage:.0%}, crown {m.coverage_by_sector['crown']:.0%}",
+                     fontsize=9)
         ax.set_xlabel("y [m]")
     if not pick:
         axes[0][0].text(0.5, 0.5, "no cross-section (no design profile)",
@@ -215,19 +233,7 @@ def _lines(r: ReconstructionReport, fig_files: dict[str, str],
                       [[f"{b.distance_lo_m:.2f}-{b.distance_hi_m:.2f}", b.n_pairs,
                         b.validated, b.invalidated, f"{100 * b.validated_fraction:.1f}"]
                        for b in r.tie_points_vs_distance])))
-    out.append(("h2", "Cross-sections (dense photogrammetric surface)"))
-    out.append(("t", (["figure", "value", "surface"], [
-        ["design area [m²]", _fmt(r.design_area_m2), "design"],
-        ["station spacing [m]", _fmt(r.station_spacing_m), "-"],
-        ["median |area error| [%]", _fmt(r.area_error_pct_median), "dense"],
-        ["median |area error| [%] (LiDAR)", _fmt(r.area_error_pct_median_lidar), "LiDAR"],
-    ])))
-    out.append(("t", (["station [m]", "area [m²]", "area error [%]", "coverage",
-                       "mean dev [m]", "in median"],
-                      [[_fmt(s.station_m), _fmt(s.area_m2), _fmt(s.area_error_pct),
-                        _fmt(s.coverage), _fmt(s.deviation_m.get("mean")),
-                        "yes" if s.used_in_median else "no"]
-                       for s in r.stations])))
+    out.extend(_sections_lines(r))
     out.append(("h2", "Against ground truth (simulation)"))
     gt_rows = []
     for label, g in (("dense", r.groundtruth_dense), ("sparse", r.groundtruth_sparse)):
@@ -256,6 +262,60 @@ def _lines(r: ReconstructionReport, fig_files: dict[str, str],
     out.append(("p", ", ".join(f"{k}: `{v}`" for k, v in ex.items())))
     out.append(("p", "Timings [s]: " + ", ".join(f"{k} {v}" for k, v in r.timings_s.items()
                                                  if not isinstance(v, dict))))
+    return out
+
+
+def _sections_lines(r: ReconstructionReport) -> list[tuple[str, Any]]:
+    """The cross-sections part: warnings, scale, the finding (against the design), the
+    accuracy against the true as-built (simulation only), the stations and their gaps."""
+    out: list[tuple[str, Any]] = []
+    if r.warnings:
+        out.append(("h2", "Warnings"))
+        out.extend(("p", f"**warning:** {w}") for w in r.warnings)
+    out.append(("h2", "Cross-sections (dense photogrammetric surface)"))
+    cfg = r.measurement_settings
+    out.append(("p", f"Settings ({r.measurement_settings_source}): a station every "
+                     f"{_fmt(cfg.get('station_spacing_m'))} m, slab {_fmt(cfg.get('slab_width_m'))}"
+                     f" m; a station's area is given only when at least "
+                     f"{_fmt(cfg.get('min_coverage'))} of the design perimeter is measured and "
+                     f"no gap is longer than {_fmt(cfg.get('max_gap_m'))} m, otherwise it is "
+                     "*not measured*. Unmeasured sectors are gaps (never filled with the "
+                     "design)."))
+    sc = r.scale
+    out.append(("t", (["figure", "value", "surface"], [
+        ["design area [m²]", _fmt(r.design_area_m2), "design"],
+        ["stations counted (measured, flown stretch)", _fmt(r.stations_counted), "dense"],
+        ["stations of the flown stretch not measured", _fmt(r.stations_not_measured), "dense"],
+        ["perimeter coverage, min / median", f"{_fmt(r.coverage_min)} / "
+                                             f"{_fmt(r.coverage_median)}", "dense"],
+        ["coverage per sector, min", ", ".join(f"{k} {_fmt(v)}" for k, v in
+                                               (r.coverage_by_sector_min or {}).items())
+         or "n/a", "dense"],
+        ["median |area vs design| [%] (the finding)", _fmt(r.area_vs_design_pct_median), "dense"],
+        ["max |deviation from design| [m]", _fmt(r.deviation_vs_design_m_max_abs), "dense"],
+        ["|area error| vs as-built truth, median / p95 / max [%]",
+         f"{_fmt(r.area_error_pct_median)} / {_fmt(r.area_error_pct_p95)} / "
+         f"{_fmt(r.area_error_pct_max)}", "dense (simulation)"],
+        ["median |area error| vs truth [%], LiDAR", _fmt(r.area_error_pct_median_lidar),
+         "LiDAR (simulation)"],
+        ["metric scale from", _fmt(sc.source if sc else None), "-"],
+        ["scale uncertainty [%] (area: x2)", _fmt(sc.sigma_pct if sc else None), "-"],
+        ["LiDAR fit converged", _fmt(sc.converged if sc else None), "-"],
+    ])))
+
+    def gaps(s) -> str:
+        return "; ".join(f"{g.start_deg:g}-{g.end_deg:g} deg ({g.length_m:.2f} m)"
+                         for g in s.gaps) or "-"
+
+    out.append(("t", (["station [m]", "measured", "area [m²]", "vs design [%]",
+                       "error vs truth [%]", "coverage", "crown", "mean dev [m]", "gaps",
+                       "counted"],
+                      [[_fmt(s.station_m), "yes" if s.measured else "not measured",
+                        _fmt(s.area_m2), _fmt(s.area_vs_design_pct), _fmt(s.area_error_pct),
+                        _fmt(s.coverage), _fmt(s.coverage_by_sector.get("crown")),
+                        _fmt(s.deviation_vs_design_m.get("mean")), gaps(s),
+                        "yes" if s.counted else "no"]
+                       for s in r.stations])))
     return out
 
 

@@ -31,12 +31,14 @@ __all__ = [
     "DistanceStats",
     "Exports",
     "FigureData",
+    "GapResult",
     "GroundTruthResult",
     "LidarRegistration",
     "PerImageResult",
     "PoseSource",
     "ReconstructionReport",
     "RunSummary",
+    "ScaleUncertainty",
     "SelectionSummary",
     "StationResult",
     "Surfaces",
@@ -45,9 +47,14 @@ __all__ = [
     "TiePoints",
 ]
 
-REPORT_SCHEMA_VERSION = 1
+REPORT_SCHEMA_VERSION = 2
 """Version of the ``report.json`` layout (key ``schema_version``). It goes up when a key is
-removed or renamed or changes its meaning or unit; new keys do not bump it."""
+removed or renamed or changes its meaning or unit; new keys do not bump it. 2: ``area_error_pct``
+(per station and its median) is the error against the **true as-built** section (simulation
+only; it was against the design), the area against the design is ``area_vs_design_pct``;
+``used_in_median`` became ``counted``, ``gaps_deg`` became ``gaps``, ``deviation_m`` became
+``deviation_vs_design_m``; ``station_spacing_m`` / ``section_width_m`` moved into
+``measurement_settings``."""
 
 NA = "n/a"
 """A figure that does not apply to the run (e.g. the LiDAR's, in a run without scans)."""
@@ -128,7 +135,10 @@ class LidarRegistration:
     fit is off): ``status`` (``registered`` or ``not registered: why``), and for a fit:
     ``scale``, ``scale_change_pct``, ``rotation_deg``, ``translation_m`` (x, y, z),
     ``rms_m`` (point-to-plane residual), ``pairs``, ``iterations``, ``converged`` (null when
-    not registered)."""
+    not registered), ``last_step_scale_pct`` (the scale change of the last iteration: how far
+    from settled a non-converged fit is), ``scale_sigma_pct`` (the scale's standard error
+    from the spread of the scale fitted on along-track blocks of the cloud, see
+    :mod:`services.inspection.register`)."""
 
     status: str
     scale: float | None = None
@@ -139,31 +149,87 @@ class LidarRegistration:
     pairs: int | None = None
     iterations: int | None = None
     converged: bool | None = None
+    last_step_scale_pct: float | None = None
+    scale_sigma_pct: float | None = None
+
+
+@dataclass(frozen=True)
+class ScaleUncertainty:
+    """``report.json`` ``scale``: where the metric scale of the measured surface comes from and
+    how well it is known. ``source`` (``lidar``: the similarity fit to the LiDAR cloud;
+    ``priors``: the SfM model's fit to the camera position priors only); ``sigma_pct``
+    (standard uncertainty of that scale [%]: the LiDAR fit's ``scale_sigma_pct``, or the
+    priors' ``prior_scale_sigma_pct``); ``area_sigma_pct`` (what it makes of an area: twice
+    ``sigma_pct``); ``prior_scale_sigma_pct`` (along-track scale uncertainty from the priors:
+    the SfM centres' along-track residual to their priors over the spread of their stations,
+    ``rms / sqrt(sum (s - mean s)^2)``; independent errors assumed, a drift of the estimate is
+    not in it); ``lidar_vs_prior_scale_pct`` (the LiDAR fit's scale change: how far the
+    priors' scale was off; null without a fit); ``converged`` (the LiDAR fit's; null without
+    one); ``ok`` (false when the scale cannot be trusted: the fit did not converge, or it
+    failed; the ``warnings`` say why)."""
+
+    source: str
+    sigma_pct: float | None
+    area_sigma_pct: float | None
+    prior_scale_sigma_pct: float | None
+    lidar_vs_prior_scale_pct: float | None
+    converged: bool | None
+    ok: bool
+
+
+@dataclass(frozen=True)
+class GapResult:
+    """An unmeasured sector of a station: ``start_deg`` to ``end_deg`` (counter-clockwise
+    about the design centroid, 0 = left, 90 = crown; may wrap through 0), ``length_m`` of
+    design perimeter."""
+
+    start_deg: float
+    end_deg: float
+    length_m: float
 
 
 @dataclass(frozen=True)
 class StationResult:
-    """One cross-section station (``stations`` / ``stations_lidar`` rows): ``station_m``,
-    ``n_points`` (in the slab), ``area_m2``, ``design_area_m2``, ``area_error_pct``
-    (100 (A - A_design) / A_design), ``coverage`` (fraction of the design perimeter
-    measured), ``complete`` (no long gap), ``gaps_deg`` (long gaps, start/end angle),
-    ``deviation_m`` (signed normal deviation from the design, + overbreak: ``mean``, ``std``,
-    ``rms``, ``min``, ``max``, ``p95_abs`` [m], ``max_overbreak_angle_deg``,
-    ``max_underbreak_angle_deg``; empty when nothing was measured), ``in_flown_stretch``
-    (between the first and last registered camera), ``used_in_median`` (counts in the median
-    |area error|)."""
+    """One cross-section station (``stations`` / ``stations_lidar`` rows).
+
+    The measurement: ``station_m``, ``n_points`` (in the slab), ``measured`` (the station
+    passed the gate of ``measurement_settings``: coverage and longest gap; otherwise it is
+    *not measured* and has no area), ``not_measured_reason`` (null when measured),
+    ``area_m2`` (null when not measured), ``design_area_m2``, ``area_vs_design_pct``
+    (100 (A - A_design) / A_design: how the built section differs from its design, the
+    finding; null when not measured), ``coverage`` (fraction of the design perimeter
+    measured), ``coverage_by_sector`` (``left_wall``, ``crown``, ``right_wall``, ``floor``),
+    ``complete`` (no gap), ``gaps`` (:class:`GapResult` rows: every unmeasured sector of at
+    least ``gap_min_deg``; never filled with the design), ``longest_gap_m``,
+    ``deviation_vs_design_m`` (signed normal deviation of the measured lining from the design,
+    + overbreak, over the measured bins only: ``mean``, ``std``, ``rms``, ``min``, ``max``,
+    ``p95_abs`` [m], ``max_overbreak_angle_deg``, ``max_underbreak_angle_deg``; empty when
+    nothing was measured); ``in_flown_stretch`` (between the first and last registered
+    camera), ``counted`` (measured and in the flown stretch: counts in the statistics).
+
+    The evaluation (simulation only, null without ground truth): ``true_area_m2`` (the
+    as-built mesh's section, :func:`services.inspection.groundtruth.true_section_areas`),
+    ``area_error_pct`` (100 (A - A_true) / A_true: adit's accuracy; null when not measured),
+    ``true_area_vs_design_pct`` (the true deviation of the built section from its design)."""
 
     station_m: float
     n_points: int
-    area_m2: float
+    measured: bool
+    not_measured_reason: str | None
+    area_m2: float | None
     design_area_m2: float
-    area_error_pct: float
+    area_vs_design_pct: float | None
     coverage: float
+    coverage_by_sector: Mapping[str, float]
     complete: bool
-    gaps_deg: tuple[tuple[float, float], ...]
-    deviation_m: Mapping[str, float]
+    gaps: tuple[GapResult, ...]
+    longest_gap_m: float
+    deviation_vs_design_m: Mapping[str, float]
     in_flown_stretch: bool
-    used_in_median: bool
+    counted: bool
+    true_area_m2: float | None = None
+    area_error_pct: float | None = None
+    true_area_vs_design_pct: float | None = None
 
 
 @dataclass(frozen=True)
@@ -315,13 +381,26 @@ class ReconstructionReport:
     ``tie_points_per_image_median``, ``centre_rms_to_prior_m``, ``roll_fix_deg``,
     ``attitude_rms_deg``;
 
-    cross-sections (dense surface, against the design): ``design_area_m2`` (null without a
-    design), ``station_spacing_m``, ``section_width_m``, ``stations``
-    (:class:`StationResult` rows), ``area_error_pct_median`` (median |area error| over the
-    stations used), ``area_error_pct_median_prior_scale`` (the same before the LiDAR fit;
-    "n/a" without one), ``flown_stretch_m`` (first / last registered camera station, null
-    without a design), ``area_error_pct_median_lidar`` and ``stations_lidar`` (from the LiDAR
-    scans; "n/a" without scans);
+    ``warnings`` (what the reader must know before trusting a figure: a registration that
+    did not converge or failed, a scale from the priors only, stations not measured);
+    ``scale`` (:class:`ScaleUncertainty`);
+
+    cross-sections (dense surface): ``design_area_m2`` (null without a design),
+    ``measurement_settings`` (:class:`~services.inspection.sections.SectionSettings`: station
+    spacing, slab width, the coverage gate, ...), ``measurement_settings_source``
+    (``defaults`` or the settings file), ``stations`` (:class:`StationResult` rows),
+    ``stations_counted`` (measured, in the flown stretch), ``stations_not_measured`` (in the
+    flown stretch, failing the gate), ``coverage_min`` / ``coverage_median`` (over the
+    stations of the flown stretch, measured or not), ``coverage_by_sector_min`` (per sector,
+    the same stations), the finding: ``area_vs_design_pct_median`` (median |area vs design|
+    over the counted stations), ``deviation_vs_design_m_max_abs`` (the largest |deviation|
+    of the measured lining from the design); the accuracy against the **true as-built**
+    sections (simulation only, null without ground truth), over the counted stations:
+    ``area_error_pct_median``, ``area_error_pct_p95``, ``area_error_pct_max`` (of |error|),
+    ``area_error_pct_median_prior_scale`` (the same median before the LiDAR fit; "n/a"
+    without one), ``flown_stretch_m`` (first / last registered camera station, null without
+    a design), ``area_error_pct_median_lidar`` and ``stations_lidar`` (from the LiDAR scans;
+    "n/a" without scans);
 
     ground truth (null without it): ``c2m_median_m``, ``c2m_p95_m`` (dense cloud to the true
     mesh [m]), ``fscore_2cm``, ``fscore_5cm``, ``fscore_10cm``, ``groundtruth_dense``,
@@ -359,11 +438,22 @@ class ReconstructionReport:
     centre_rms_to_prior_m: float | None
     roll_fix_deg: float | None
     attitude_rms_deg: float | None
+    warnings: tuple[str, ...]
+    scale: ScaleUncertainty | None
     design_area_m2: float | None
-    station_spacing_m: float
-    section_width_m: float
+    measurement_settings: Mapping[str, Any]
+    measurement_settings_source: str
     stations: tuple[StationResult, ...]
+    stations_counted: int
+    stations_not_measured: int
+    coverage_min: float | None
+    coverage_median: float | None
+    coverage_by_sector_min: Mapping[str, float] | None
+    area_vs_design_pct_median: float | None
+    deviation_vs_design_m_max_abs: float | None
     area_error_pct_median: float | None
+    area_error_pct_p95: float | None
+    area_error_pct_max: float | None
     area_error_pct_median_prior_scale: float | Literal["n/a"] | None
     flown_stretch_m: tuple[float | None, float | None] | None
     area_error_pct_median_lidar: float | Literal["n/a"] | None

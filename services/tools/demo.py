@@ -77,8 +77,11 @@ def _centring_rms(summary: dict[str, Any]) -> Any:
 def headline(summary: dict[str, Any], report: dict[str, Any]) -> list[tuple[str, str, str]]:
     """Rows (measure, paper, adit) of the headline table."""
     stations = [s for s in report.get("stations", []) if s.get("area_m2") is not None]
-    areas = [s["area_m2"] for s in stations if s.get("used_in_median", True)]
+    areas = [s["area_m2"] for s in stations if s.get("counted", s.get("used_in_median", True))]
     area = sorted(areas)[len(areas) // 2] if areas else None
+    scale = report.get("scale") or {}
+    n_meas = report.get("stations_counted")
+    n_not = report.get("stations_not_measured")
     return [
         ("length flown [m]", _fmt(PAPER["length_m"], 0), _fmt(summary.get("distance_m"), 1)),
         ("mean speed [m/s]", _fmt(PAPER["mean_speed_mps"]), _fmt(summary.get("mean_speed_mps"))),
@@ -91,11 +94,22 @@ def headline(summary: dict[str, Any], report: dict[str, Any]) -> list[tuple[str,
          _fmt(report.get("reproj_rms_px_median"))),
         ("cross-section area [m²] (median station)", _fmt(PAPER["area_m2"]), _fmt(area)),
         ("design area [m²]", _fmt(PAPER["design_area_m2"]), _fmt(report.get("design_area_m2"))),
-        ("area error [%] (median |error| over stations)", _fmt(PAPER["area_error_pct"]),
-         _fmt(report.get("area_error_pct_median"))),
-        ("  on the priors' scale, before the LiDAR fit [%]", "n/a",
+        ("area error [%] vs the as-built truth, median / p95 / max",
+         f"{_fmt(PAPER['area_error_pct'])} (median, vs design)",
+         " / ".join(_fmt(report.get(f"area_error_pct_{k}")) for k in ("median", "p95", "max"))),
+        ("  on the priors' scale, before the LiDAR fit, median [%]", "n/a",
          _fmt(report.get("area_error_pct_median_prior_scale"))),
-        ("  LiDAR cross-sections [%]", "n/a", _fmt(report.get("area_error_pct_median_lidar"))),
+        ("  LiDAR cross-sections, median [%]", "n/a",
+         _fmt(report.get("area_error_pct_median_lidar"))),
+        ("area vs design [%] (median |.|: the as-built's deviation)", "n/a",
+         _fmt(report.get("area_vs_design_pct_median"))),
+        ("stations measured / not measured (flown stretch)", "n/a",
+         f"{_fmt(n_meas)} / {_fmt(n_not)}"),
+        ("perimeter coverage, min over the flown stretch", "n/a",
+         _fmt(report.get("coverage_min"))),
+        ("metric scale (uncertainty [%])", "n/a",
+         f"{scale.get('source', 'n/a')} ({_fmt(scale.get('sigma_pct'), 3)})"
+         + ("" if scale.get("ok", True) else ", NOT TRUSTED: see the warnings")),
         ("cloud-to-mesh median [m]", "n/a", _fmt(report.get("c2m_median_m"), 3)),
         ("F-score at 5 cm", "n/a", _fmt(report.get("fscore_5cm"))),
     ]
@@ -152,5 +166,7 @@ def demo(args: argparse.Namespace) -> int:
     report = json.loads(report_path.read_text()) if report_path.is_file() else {}
     print()
     print_table(headline(summary, report))
+    for w in report.get("warnings", []):
+        print(f"warning: {w}")
     print(f"\nrun folder: {run_dir}\nreport:     {out / 'report.html'}")
     return rc

@@ -13,6 +13,8 @@ from services.inspection.groundtruth import (
     fscore,
     profile_distance,
     sample_mesh_surface,
+    section_of_mesh,
+    true_section_areas,
 )
 from sim.worlds.tunnel import highway_tunnel
 
@@ -131,3 +133,28 @@ def test_fscore_and_errors():
         MeshDistance(TriangleMesh(np.zeros((3, 3)), np.zeros((0, 3), dtype=np.int64)))
     empty = compare_to_mesh(np.zeros((0, 3)), highway_tunnel(50.0).mesh, n_gt_samples=100)
     assert empty.n_points == 0 and np.all(empty.completeness == 0)
+
+
+def test_true_section_area_of_the_as_built_mesh() -> None:
+    """The as-built mesh cut in the design's section planes: at a ring station the cut is the
+    ring's built section (exported by the world), between rings it lies between them; the
+    design sweep gives the design area; a curved, graded alignment too."""
+    from domain.profiles import DESIGN_AREA_M2, polygon_area
+    from domain.world import WorldKind, WorldSpec
+    from sim.worlds.spec import build_world
+
+    world = build_world(WorldSpec(kind=WorldKind.HIGHWAY, length_m=60.0, seed=3))
+    ab = world.as_built[0]
+    for s, sec in list(zip(ab.stations, ab.sections, strict=True))[10:14]:
+        a = true_section_areas(world.mesh, world.centreline, [s], n_planes=1)[0]
+        assert a == pytest.approx(polygon_area(sec), abs=1e-6)
+    areas = true_section_areas(world.mesh, world.centreline, np.arange(5.0, 56.0, 5.0))
+    dev = 100 * (areas / DESIGN_AREA_M2 - 1)
+    assert np.all(np.abs(dev) < 5.0) and np.ptp(dev) > 0.2  # as built: not the design
+    loops = section_of_mesh(world.mesh, world.centreline, 20.0)
+    assert len(loops) == 1 and loops[0].shape[1] == 2
+    design = highway_tunnel(60.0, curve_radius=150.0, curve_start=10.0, grade=0.03)
+    a = true_section_areas(design.mesh, design.centreline, [5.0, 30.0, 50.0])
+    np.testing.assert_allclose(a, DESIGN_AREA_M2, atol=0.01)
+    # beyond the mesh there is nothing to cut
+    assert np.isnan(true_section_areas(design.mesh, design.centreline, [200.0])[0])

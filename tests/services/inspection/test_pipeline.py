@@ -35,17 +35,20 @@ from services.inspection.results import (
     ConfidenceSummary,
     DistanceStats,
     Exports,
+    GapResult,
     GroundTruthResult,
     PerImageResult,
     PoseSource,
     ReconstructionReport,
     RunSummary,
+    ScaleUncertainty,
     SelectionSummary,
     StationResult,
     Surfaces,
     ThresholdScores,
     TieBin,
 )
+from services.inspection.sections import SectionSettings
 from services.onboard.camera_recorder.core import camera_pose
 from services.runtime.recorder.core import McapRecorder
 from services.runtime.results import write_json
@@ -117,9 +120,11 @@ def synth(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SynthRun]:
         p.disconnect(physicsClientId=cid)
     (folder / "config.json").write_text(json.dumps(CONFIG))
     out = folder / "recon"
-    # a short synthetic sequence sees few stations from all sides: count those 30 % covered
+    # the settings from a file (a gate of 90 % instead of the defaults' 95 %)
+    settings = folder / "sections.toml"
+    settings.write_text("[sections]\nmin_coverage = 0.9\n")
     rc = main(["reconstruct", str(folder), "--out", str(out), "--no-progress",
-               "--min-coverage", "0.3"])
+               "--settings", str(settings)])
     report = json.loads((out / "report.json").read_text()) if rc == 0 else {}
     yield SynthRun(folder, np.array(ts), out, rc, report)
 
@@ -158,13 +163,44 @@ def test_reconstruct_end_to_end(synth: SynthRun) -> None:
     assert r["points_sparse"] > 100
     assert r["reproj_rms_px_median"] < 2.0
     assert r["design_area_m2"] == pytest.approx(70.7, abs=1.0)
-    assert r["stations"] and {"station_m", "area_m2", "area_error_pct"} <= set(r["stations"][0])
-    assert r["area_error_pct_median"] is not None and r["area_error_pct_median"] < 15.0
+    assert r["stations"] and {"station_m", "area_m2", "area_error_pct", "measured",
+                              "deviation_vs_design_m", "gaps", "true_area_m2",
+                              "coverage_by_sector"} <= set(r["stations"][0])
+    assert r["measurement_settings"]["min_coverage"] == 0.9
+    assert r["measurement_settings_source"].endswith("sections.toml")
+    # 12 m of flight looking ahead: the stations ahead (20, 25 m) are seen whole, the one
+    # under the flight (15 m) only in part (not measured), and none inside the flown stretch
+    # (5-17 m) is measured, so nothing is counted and the statistics say so (null)
+    measured = [st for st in r["stations"] if st["measured"]]
+    assert len(measured) >= 2
+    for st in measured:
+        assert st["coverage"] >= 0.9 and abs(st["area_error_pct"]) < 15.0
+    counted = [st for st in r["stations"] if st["counted"]]
+    assert r["stations_counted"] == len(counted)
+    assert all(st["in_flown_stretch"] and st["measured"] for st in counted)
+    if counted:
+        assert r["area_error_pct_median"] <= r["area_error_pct_p95"] <= r["area_error_pct_max"]
+    else:
+        assert r["area_error_pct_median"] is None and r["area_error_pct_max"] is None
+        assert any("not measured" in w for w in r["warnings"])
+    assert 0.0 <= r["coverage_min"] <= 1.0
+    for st in r["stations"]:
+        # the as-built of this world is its design sweep: the truth is the design's area
+        assert st["true_area_m2"] == pytest.approx(70.72, abs=0.01)
+        if st["measured"]:
+            assert st["area_error_pct"] == pytest.approx(
+                100 * (st["area_m2"] - st["true_area_m2"]) / st["true_area_m2"], abs=1e-3)
+        else:
+            assert st["area_m2"] is None and st["area_error_pct"] is None
+            assert st["not_measured_reason"] and not st["counted"]
+    # no LiDAR: the scale is the priors' and the report says so
+    assert r["scale"]["source"] == "priors" and r["warnings"]
+    assert any("no LiDAR scans" in w for w in r["warnings"])
     assert r["area_error_pct_median_lidar"] == "n/a"
     assert r["c2m_median_m"] is not None and r["c2m_median_m"] < 0.1
     assert 0.0 <= r["fscore_5cm"] <= 1.0
     assert r["pose_source"] == "camera_pose" and not r["pose_source_is_ground_truth"]
-    assert r["schema_version"] == REPORT_SCHEMA_VERSION == 1
+    assert r["schema_version"] == REPORT_SCHEMA_VERSION == 2
     assert r["groundtruth_source"] == str(synth.folder / "truth")
     assert r["run"]["design"] == "built-in highway design"
     assert r["selection"]["method"].startswith("geometric (design surface")
@@ -235,8 +271,11 @@ def _report(**changes) -> ReconstructionReport:
     gt = GroundTruthResult(10, 20, DistanceStats(0.01, 0.008, 0.03, 0.012, 0.05),
                            DistanceStats(0.02, 0.01, 0.04, 0.02, 0.06),
                            {t: ThresholdScores(0.9, 0.8, 0.85) for t in ("2cm", "5cm", "10cm")})
-    station = StationResult(10.0, 500, 70.5, 70.72, -0.31, 0.8, True, (), {"mean": 0.01},
-                            True, True)
+    station = StationResult(10.0, 500, True, None, 70.5, 70.72, -0.31, 0.97,
+                            {"left_wall": 1.0, "crown": 0.9, "right_wall": 1.0, "floor": 1.0},
+                            False, (GapResult(80.0, 95.0, 0.9),), 0.9, {"mean": 0.01}, True,
+                            True, true_area_m2=70.6, area_error_pct=-0.14,
+                            true_area_vs_design_pct=-0.17)
     rep = ReconstructionReport(
         run=RunSummary("run", 3, 3, 1.0, 2.0, 2.0, 150.0, PoseSource.CAMERA_POSE, False,
                        PoseSource.NONE, None, {"kind": "highway"}, "built-in highway design",
@@ -250,8 +289,15 @@ def _report(**changes) -> ReconstructionReport:
         images_per_100m=100.0, overlap_min=0.75, overlap_median=0.75, registered_images=2,
         points_sparse=100, points_dense=1000, reproj_rms_px_median=0.5, reproj_rms_px_all=0.5,
         tie_points_per_image_median=80.0, centre_rms_to_prior_m=0.01, roll_fix_deg=0.1,
-        attitude_rms_deg=0.2, design_area_m2=70.72, station_spacing_m=5.0, section_width_m=1.0,
-        stations=(station,), area_error_pct_median=0.31, area_error_pct_median_prior_scale="n/a",
+        attitude_rms_deg=0.2, warnings=("no LiDAR scans in the run",),
+        scale=ScaleUncertainty("priors", 0.05, 0.1, 0.05, None, None, True),
+        design_area_m2=70.72, measurement_settings=SectionSettings().to_dict(),
+        measurement_settings_source="defaults", stations=(station,), stations_counted=1,
+        stations_not_measured=0, coverage_min=0.97, coverage_median=0.97,
+        coverage_by_sector_min={"crown": 0.9}, area_vs_design_pct_median=0.31,
+        deviation_vs_design_m_max_abs=0.05, area_error_pct_median=0.14,
+        area_error_pct_p95=0.14, area_error_pct_max=0.14,
+        area_error_pct_median_prior_scale="n/a",
         flown_stretch_m=(0.0, 20.0), area_error_pct_median_lidar="n/a", stations_lidar="n/a",
         c2m_median_m=0.008, c2m_p95_m=0.03, fscore_2cm=0.85, fscore_5cm=0.85, fscore_10cm=0.85,
         groundtruth_dense=gt, groundtruth_sparse=gt,
@@ -267,15 +313,22 @@ def _report(**changes) -> ReconstructionReport:
 
 def test_report_json_keys_and_the_report_without_ground_truth(tmp_path: Path) -> None:
     d = json.loads(write_json(_report(), tmp_path / "report.json").read_text())
-    assert next(iter(d)) == "schema_version" and d["schema_version"] == 1
+    assert next(iter(d)) == "schema_version" and d["schema_version"] == 2
     assert set(REQUIRED_KEYS) <= set(d)
     assert d["pose_source"] == "camera_pose" and d["run"]["body_pose_source"] == "none"
     assert d["per_image"][0]["prior_error_m"] is None  # NaN -> null
     assert d["groundtruth_dense"]["thresholds"]["5cm"]["fscore"] == 0.85
     assert d["groundtruth_dense"]["cloud_to_mesh_m"]["median"] == 0.008
-    assert d["stations"][0]["used_in_median"] is True and d["stations_lidar"] == "n/a"
+    assert d["stations"][0]["counted"] is True and d["stations_lidar"] == "n/a"
+    for k in ("area_error_pct_p95", "area_error_pct_max", "coverage_min"):
+        assert k in d and k in REQUIRED_KEYS, k
+    assert d["stations"][0]["measured"] is True
+    assert d["stations"][0]["deviation_vs_design_m"] == {"mean": 0.01}
+    assert d["stations"][0]["gaps"] == [{"start_deg": 80.0, "end_deg": 95.0, "length_m": 0.9}]
     with_gt = report_mod._markdown(report_mod._lines(_report(), {}))
     assert "Ground truth from `truth`" in with_gt and "0.008" in with_gt
+    assert "80-95 deg (0.90 m)" in with_gt and "**warning:** no LiDAR scans" in with_gt
+    assert "0.14 / 0.14 / 0.14" in with_gt
     no_gt = _report(groundtruth_source=None, groundtruth_stretch_m=None, c2m_median_m=None,
                     c2m_p95_m=None, fscore_2cm=None, fscore_5cm=None, fscore_10cm=None,
                     groundtruth_dense=None, groundtruth_sparse=None)
