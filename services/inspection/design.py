@@ -86,8 +86,8 @@ def design_from_config(config: Mapping[str, Any] | None) -> RunDesign | None:
         raise DesignError(f"the run's world block gives no usable design: {exc}") from None
     if design is None or design.profiles is None:
         return None
-    source = ("built-in highway design" if spec.kind is WorldKind.HIGHWAY
-              else f"design files {spec.profile_path}, {spec.centreline_path}")
+    source = (f"design files {spec.profile_path}, {spec.centreline_path}"
+              if spec.kind is WorldKind.FILE else f"built-in {spec.kind.value} design")
     return RunDesign(design.centreline, design.profiles, source)
 
 
