@@ -316,12 +316,12 @@ def run_compare(out_dir: Path, length_m: float, timeout_s: float, adit: Runner) 
         "(the paper's 70.72 m² section), lockstep, the same world and sensor seeds; sensor "
         "errors on. Paper method: deploy/paper.toml (Algorithm 1 as published, the paper's "
         "D435i at 1280 x 720, 10 fps, 87° FoV); adit method: deploy/mission.toml (polygon "
-        "centroid, heading along the centre chain, 640 x 360 at 5 fps).",
+        "centroid, heading along the centre chain; its camera 1280 x 720 at 5 fps, 69° FoV, the "
+        "D435i's RGB sensor).",
         f"The paper flew 200 m. {length_m:g} m is flown here so that both flights and both "
         "reconstructions fit 20 minutes on 2 cores: the paper's camera renders about a frame "
-        "a second on one core and its 1280 x 720 images cost SfM about 4x the pixels of "
-        "adit's; `adit demo --compare --length 200` flies the paper's length (over an hour "
-        "here).",
+        "a second on one core at 10 fps (twice adit's 5 fps); `adit demo --compare --length "
+        "200` flies the paper's length (over an hour here).",
         "Centring against the simulator's true section centre (evaluation only); area error "
         "against the 70.72 m² design, which the as-built lining deviates from by a few cm "
         "(see the README), so both methods' area errors include that real deviation.",
