@@ -39,6 +39,9 @@ from services.runtime.service import BusLogHandler, ServiceContext, make_clock
 
 ENV_SUPERVISED = "ADIT_SUPERVISED"
 """Set by the supervisor: the service must die with it."""
+ENV_STANDBY = "ADIT_STANDBY"
+"""Set by the supervisor on a standby (a warm spare): load and import everything, then wait
+for a line on stdin before opening the bus (EOF: exit 0 without starting)."""
 ENV_SUPERVISOR_PID = "ADIT_SUPERVISOR_PID"
 """Set by the supervisor to its pid: the parent this service must die with. Compared with
 ``os.getppid()`` instead of the parent seen at start-up, which is already init (or a subreaper)
@@ -99,6 +102,23 @@ def _supervisor_pid() -> int:
         return os.getppid()
 
 
+def wait_for_activation(name: str) -> bool:
+    """A standby's wait: everything is imported and the profile loaded; block until the
+    supervisor writes a line to stdin (True) or closes it (False). A restart then costs the
+    bus session, the service's setup and its liveliness token, not a Python start and its
+    imports (0.3-1.3 s of CPU per onboard service on this machine, seconds under load). The
+    supervisor's death ends the wait through the parent-death signal (or the closed pipe)."""
+    logging.getLogger(name).info("standby: loaded, waiting to be activated")
+    try:
+        line = sys.stdin.readline()
+    except (OSError, ValueError):
+        return False
+    if not line:
+        return False
+    logging.getLogger(name).info("standby: activated")
+    return True
+
+
 def run_service(profile: Profile, name: str, run_dir: Path | None = None,
                 hub_role: HubRole | None = None, grace_s: float = 5.0) -> int:
     """Run service ``name`` until a stop signal; returns the process exit status."""
@@ -111,6 +131,8 @@ def run_service(profile: Profile, name: str, run_dir: Path | None = None,
         if os.getppid() != parent:  # it died before the parent-death signal was armed
             logging.getLogger(name).error("supervisor (pid %d) already gone: not starting", parent)
             return EXIT_FAILED
+    if os.environ.get(ENV_STANDBY) == "1" and not wait_for_activation(name):
+        return EXIT_OK
     role = hub_role or (HubRole.CONNECT if supervised else profile.bus.hub_role)
     try:
         bus = Bus(process_bus_config(profile, name, role))
