@@ -50,6 +50,10 @@ def add_reconstruct_args(p: argparse.ArgumentParser) -> None:
                         "spacing, slab width, coverage gate, ...; default: the documented "
                         "defaults, services.inspection.sections.SectionSettings)")
     p.add_argument("--out", default=None, metavar="DIR", help="output folder")
+    p.add_argument("--envelope", default=None, metavar="NAME|FILE|none",
+                   help="clearance envelope: a built-in name, a JSON/CSV polygon file or none "
+                        "(default: the run config's [inspection] envelope, else the world's "
+                        "default; services/inspection/analysis/envelopes.py)")
     p.add_argument("--max-images", type=int, default=None, metavar="N",
                    help="use at most N selected images (the first N of the selected chain)")
     p.add_argument("--truth", default=None, metavar="DIR",
@@ -137,7 +141,8 @@ def reconstruct(args: argparse.Namespace) -> int:
         p / "reconstruction" if p.is_dir() else p.with_name(p.stem + "_reconstruction"))
     opt = PipelineOptions(threshold=args.threshold, sections=sections,
                           settings_source=str(args.settings) if args.settings else "defaults",
-                          max_images=args.max_images, progress=progress)
+                          max_images=args.max_images, progress=progress,
+                          envelope=args.envelope)
     try:
         rep = run_pipeline(run, out, opt, truth)
     except ReconstructionError as exc:

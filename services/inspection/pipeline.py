@@ -578,7 +578,9 @@ class PipelineOptions:
     ``n_gt_samples``: ground-truth surface samples;
     ``image_window``: pairs compared by the image-based fallback selection;
     ``register_to_lidar``: put the dense surface on the LiDAR's scale (similarity ICP, see
-    :mod:`services.inspection.register`) when the run has scans."""
+    :mod:`services.inspection.register`) when the run has scans; ``envelope``: the clearance
+    envelope, a built-in name, a file or ``none`` (``None``: the run config's, else the world
+    kind's default, :func:`services.inspection.analysis.envelopes.run_envelope`)."""
 
     threshold: float = 0.70
     max_images: int | None = None
@@ -592,11 +594,12 @@ class PipelineOptions:
     register_to_lidar: bool = True
     progress: bool = True
     seed: int = 0
+    envelope: str | None = None
 
 
 class _Stages:
     STAGES = ("selection", "sfm", "dense", "lidar", "sections", "groundtruth", "quality",
-              "report")
+              "analysis", "report")
 
     def __init__(self, progress: bool) -> None:
         self.bar = tqdm(total=len(self.STAGES), desc="adit reconstruct", unit="step",
@@ -808,6 +811,13 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
             reg_c = np.array([res.per_image[n].centre_w_m for n in res.registered])
             cent = centring(np.array([f.position_w_m for f in frames]), design)
             cent_sfm = centring(reg_c, design)
+        # -------------------------------------------------------------- analysis (issue 14)
+        with st.stage("analysis"):  # deviation map, anomalies, clearance, exports
+            from services.inspection.analysis.injob import analyse_run, report_items
+
+            job = analyse_run(run.world, run.config, design, dense.points, out,
+                              spacing_m=opt.sections.station_spacing_m, envelope=opt.envelope,
+                              truth_dir=truth.source if truth is not None else None)
         # -------------------------------------------------------------- report
         with st.stage("report"):
             flown = None
@@ -837,7 +847,8 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
 
             # the paper's figures and tables from this run (issue 16)
             paper_items = paper_section(figure_inputs(run, res, k_pin, paper_q, dense), out)
-            rep = report_mod.write_report(rep, figs, out, extra=paper_items)
+            rep = report_mod.write_report(rep, figs, out,
+                                          extra=[*report_items(job), *paper_items])
     finally:
         st.close()
     rep = dataclasses.replace(rep, timings_s={**rep.timings_s, **st.timings})

@@ -12,6 +12,7 @@ and writes (under the output folder):
 * ``figures/confidence.png``: confidence-class histogram of the sparse tie points and their GSD;
 * ``figures/tie_points.png``: validated vs invalidated tie points vs image-pair distance (the
   paper's Fig. 23) and the per-image RMS reprojection error (Eq. 5) / tie-point count;
+* ``report.pdf`` (:mod:`services.inspection.analysis.pdf`, matplotlib's PdfPages);
 * ``report.md`` and ``report.html`` with the same content (the HTML embeds the PNGs by relative
   path). Each figure and table says which surface it comes from (sparse / dense / LiDAR);
 * ``report.json`` (:func:`services.runtime.results.write_json`: NaN as null).
@@ -385,10 +386,14 @@ def write_report(report: ReconstructionReport, figs: FigureData,
         fn(figs, out / rel)
         fig_files[key] = rel
     files = {"report_json": "report.json", "report_md": "report.md",
-             "report_html": "report.html", **{f"figure_{k}": v for k, v in fig_files.items()}}
+             "report_html": "report.html", "report_pdf": "report.pdf",
+             **{f"figure_{k}": v for k, v in fig_files.items()}}
     report = dataclasses.replace(report, files=files)
     items = _lines(report, fig_files, extra)
     (out / "report.md").write_text(_markdown(items))
     (out / "report.html").write_text(_html(items))
+    from services.inspection.analysis.pdf import write_pdf  # the same items on A4 (issue 14)
+
+    write_pdf(items, out, out / "report.pdf")
     write_json(report, out / "report.json")
     return report
