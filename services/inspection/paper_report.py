@@ -339,8 +339,13 @@ def _fig5(g: FlightGraph, path: Path) -> str:
     plt = _plt()
     fig, ax = plt.subplots(figsize=(11, 4.2))
     allnodes = np.vstack([n for _, n in g.graphs]) if g.graphs else np.zeros((0, 3))
-    k = _sub(allnodes, 60000)
-    ax.scatter(allnodes[k, 0], allnodes[k, 1], s=1, c="0.6", label="graph nodes (all snapshots)")
+    # as the paper's sketch (a "bidirectional example, the Z-axis is not considered"): the nodes
+    # within 0.75 m of the flight's height, i.e. the walls' left and right sectors
+    z0 = float(np.median([p[2] for _, p in g.track])) if g.track else 3.5
+    band = allnodes[np.abs(allnodes[:, 2] - z0) <= 0.75]
+    k = _sub(band, 60000)
+    ax.scatter(band[k, 0], band[k, 1], s=2, c="0.55",
+               label=f"graph nodes at the flight's height ({z0:.1f} +- 0.75 m), all snapshots")
     if g.waypoints:
         w = np.array([c for _, c in g.waypoints])
         ax.plot(w[:, 0], w[:, 1], ".-", c="tab:red", ms=3, lw=0.8,
@@ -352,7 +357,7 @@ def _fig5(g: FlightGraph, path: Path) -> str:
         t, nodes = g.graphs[len(g.graphs) // 2]
         p = _at(g.track, t)
         if p is not None and len(nodes):
-            near = nodes[np.abs(nodes[:, 0] - p[0]) < 6.0]
+            near = nodes[(np.abs(nodes[:, 0] - p[0]) < 6.0) & (np.abs(nodes[:, 2] - z0) <= 0.75)]
             walls = near[np.abs(near[:, 1] - p[1]) > 3.0]
             for q in walls[_sub(walls, 14, 1)]:
                 ax.annotate("", xy=(q[0], q[1]), xytext=(p[0], p[1]),
@@ -366,7 +371,8 @@ def _fig5(g: FlightGraph, path: Path) -> str:
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
-    return (f"{len(g.graphs)} recorded graph snapshots ({len(allnodes)} node positions), "
+    return (f"{len(g.graphs)} recorded graph snapshots ({len(allnodes)} node positions, "
+            f"{len(band)} at the flight's height), "
             f"{len(g.waypoints)} waypoints, the estimate's track (nav/graph, nav/waypoint, "
             "state/estimate of the recording).")
 
