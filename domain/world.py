@@ -77,7 +77,11 @@ class WorldSpec:
     with construction deviations around its design (``false``: the mesh is the design sweep, as
     before); ``anomalies`` are injected spalls/bulges and ``anomaly_density_per_100m`` the
     density of generated over/under-break pockets (negative: the model's default);
-    ``diameter_m`` the circular bores' diameter (0: 6 m)."""
+    ``diameter_m`` the circular bores' diameter (0: 6 m); ``convergence_m``: a known
+    deformation of the drone's bore since the as-built survey, ``[springline, crown]`` [m] (the
+    springline chord's change and the crown's radial move, negative closing; the floor stays;
+    :class:`sim.worlds.asbuilt.Deformation`), for change-between-flights evaluation: two
+    flights of one seed with and without it see the same lining otherwise."""
 
     kind: WorldKind = WorldKind.HIGHWAY
     length_m: float = 250.0
@@ -93,12 +97,17 @@ class WorldSpec:
     anomalies: tuple[InjectedAnomaly, ...] = ()
     anomaly_density_per_100m: float = -1.0
     diameter_m: float = 0.0
+    convergence_m: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kind", WorldKind(self.kind))  # a plain str too
         object.__setattr__(self, "anomalies", tuple(
             a if isinstance(a, InjectedAnomaly) else InjectedAnomaly(**a)
             for a in self.anomalies))
+        conv = tuple(float(v) for v in self.convergence_m)
+        if len(conv) != 2:
+            raise ValueError(f"convergence_m is [springline_m, crown_m], got {self.convergence_m}")
+        object.__setattr__(self, "convergence_m", conv)
         if self.diameter_m and not 5.0 <= self.diameter_m <= 9.0:
             raise ValueError(f"diameter_m must be 5..9 m (or 0), got {self.diameter_m}")
         if self.kind is not WorldKind.FILE and not self.length_m > 0:

@@ -43,7 +43,13 @@ from domain.families import (
 from domain.meshio import TriangleMesh
 from domain.profiles import arched_profile
 from domain.world import WorldKind, WorldSpec, design_for
-from sim.worlds.asbuilt import ROCK_TOLERANCES, AsBuilt, AsBuiltTolerances, apply_as_built
+from sim.worlds.asbuilt import (
+    ROCK_TOLERANCES,
+    AsBuilt,
+    AsBuiltTolerances,
+    Deformation,
+    apply_as_built,
+)
 from sim.worlds.tunnel import Segment, Tunnel, _check_length, _segment_rings
 
 __all__ = [
@@ -89,7 +95,7 @@ def refined_sections(table: ProfileTable, stations: NDArray[np.float64], spacing
 
 
 def _tube(design: TunnelDesign, tol: AsBuiltTolerances | None, seed: int, injected: tuple,
-          bore: str, s_end: float | None = None
+          bore: str, s_end: float | None = None, deformation: Deformation | None = None
           ) -> tuple[NDArray[np.float64], NDArray[np.float64], AsBuilt | None]:
     cl = design.centreline
     end = cl.end if s_end is None else s_end
@@ -97,7 +103,8 @@ def _tube(design: TunnelDesign, tol: AsBuiltTolerances | None, seed: int, inject
     des = refined_sections(design.profiles, stations, PERIMETER_SPACING_M)
     if tol is None:
         return stations, des, None
-    rec = apply_as_built(cl, stations, des, tol, seed, injected=injected, bore=bore)
+    rec = apply_as_built(cl, stations, des, tol, seed, injected=injected, bore=bore,
+                         deformation=deformation)
     return stations, rec.sections, rec
 
 
@@ -209,6 +216,13 @@ def _straight_branch(origin: NDArray[np.float64], heading: float, pitch: float, 
 # ------------------------------------------------------------------------------ worlds
 
 
+def _deformation(spec: WorldSpec) -> Deformation | None:
+    """The known convergence of the drone's bore since the as-built survey (``convergence_m``:
+    springline chord, crown; for change-between-flights evaluation), ``None`` when zero."""
+    h, v = spec.convergence_m
+    return Deformation(horizontal_m=h, vertical_m=v) if (h or v) else None
+
+
 def _tolerances(spec: WorldSpec, rock: bool) -> AsBuiltTolerances | None:
     if not spec.as_built:
         return None
@@ -274,7 +288,8 @@ def as_built_world(spec: WorldSpec, *, segment_length: float = 20.0) -> Tunnel:
     seed = spec.seed
     if kind in (WorldKind.HIGHWAY, WorldKind.METRO, WorldKind.HORSESHOE, WorldKind.RAIL,
                 WorldKind.BOX):
-        stations, sections, rec = _tube(design, tol, seed, spec.anomalies, "main")
+        stations, sections, rec = _tube(design, tol, seed, spec.anomalies, "main",
+                                        deformation=_deformation(spec))
         extras: list[tuple] = []
         if kind is WorldKind.RAIL:
             st = station_grid(length, 1.0)
@@ -303,7 +318,8 @@ def as_built_world(spec: WorldSpec, *, segment_length: float = 20.0) -> Tunnel:
     table = design.profiles
     parts: list[tuple[str, TriangleMesh]] = []
     records = []
-    stations, sections, rec = _tube(design, tol, seed, spec.anomalies, "main")
+    stations, sections, rec = _tube(design, tol, seed, spec.anomalies, "main",
+                                    deformation=_deformation(spec))
     main = sweep_mesh(cl, stations, sections)[0]
     records += [rec] if rec is not None else []
     mid = 0.5 * length

@@ -6,6 +6,8 @@ the world's export files; the analysis gets the cloud and the design."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -100,3 +102,31 @@ def test_known_convergence_between_two_flights():
     assert true_v == pytest.approx(-0.010, abs=0.002)
     for k, v in errs.items():
         assert np.max(np.abs(v)) <= 0.003, k
+
+
+def test_a_world_with_convergence_is_the_same_lining_moved(tmp_path):
+    """``[world] convergence_m`` (the second flight's world): the same as-built lining, its
+    springline chord and crown moved by the given amounts, nothing else."""
+    from domain.world import WorldSpec
+    from services.runtime.config import build_config
+    from sim.worlds.spec import build_world
+
+    spec_a = WorldSpec(kind="metro", length_m=60.0, seed=6)
+    spec_b = build_config(WorldSpec, {"kind": "metro", "length_m": 60.0, "seed": 6,
+                                      "convergence_m": [-0.010, -0.006]})  # as a profile has it
+    assert spec_b.convergence_m == (-0.010, -0.006)
+    a, b = build_world(spec_a), build_world(spec_b)
+    ra, rb = a.as_built[0], b.as_built[0]
+    assert [p.station_m for p in ra.pockets] == [p.station_m for p in rb.pockets]
+    k = len(ra.stations) // 2
+    c = a.design.profiles.at(float(ra.stations[k])).centroid
+    pa, pb = Profile(ra.sections[k]), Profile(rb.sections[k])
+    ch = {}
+    for name, ang in (("springline", (0.0, 180.0)), ("crown_invert", (90.0, 270.0))):
+        ch[name] = float(ray_hits(pb, c, np.deg2rad(ang))[0].sum()
+                         - ray_hits(pa, c, np.deg2rad(ang))[0].sum())
+    assert ch["springline"] == pytest.approx(-0.010, abs=0.0015)
+    assert ch["crown_invert"] == pytest.approx(-0.006, abs=0.0015)
+    files = b.export(tmp_path, mesh_formats=("ply",))
+    summary = json.loads(files["as_built_summary"].read_text())
+    assert summary["deformation"] == {"horizontal_m": -0.010, "vertical_m": -0.006}
