@@ -37,6 +37,7 @@ import io
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -318,6 +319,21 @@ def read_flights(out_dir: str | Path) -> list[EvalFlight]:
 
 # ------------------------------------------------------------------ flying
 
+_RUNNING: set[subprocess.Popen[str]] = set()
+"""The missions in flight (stopped with the command: a killed eval leaves no stack behind)."""
+
+
+def _stop(proc: subprocess.Popen[str], grace_s: float = 30.0) -> None:
+    """SIGTERM (the mission's supervisor stops its stack), SIGKILL after ``grace_s``."""
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
 def _fly(world: EvalWorld, seed: int, instance: int, out_dir: Path, length_m: float,
          timeout_s: float, profile: str | None) -> EvalFlight:
     run = out_dir / "runs" / f"{world.name}-s{seed}"
@@ -333,16 +349,20 @@ def _fly(world: EvalWorld, seed: int, instance: int, out_dir: Path, length_m: fl
     t0 = time.monotonic()
     note = ""
     run.parent.mkdir(parents=True, exist_ok=True)
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    _RUNNING.add(proc)
     try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s + 180,
-                              env={**os.environ, "PYTHONUNBUFFERED": "1"})
-        log = proc.stdout + proc.stderr
+        log = proc.communicate(timeout=timeout_s + 180)[0]
         if proc.returncode not in (0, 1):
             note = f"adit mission exit {proc.returncode}: " + (
                 log.strip().splitlines() or [""])[-1][:200]
-    except subprocess.TimeoutExpired as exc:
-        log = f"{exc.stdout or ''}{exc.stderr or ''}"
+    except subprocess.TimeoutExpired:
+        _stop(proc)
+        log = proc.communicate()[0]
         note = f"adit mission did not end within {timeout_s + 180:.0f} s"
+    finally:
+        _RUNNING.discard(proc)
     wall = time.monotonic() - t0
     run.mkdir(parents=True, exist_ok=True)
     (run / "eval.log").write_text(" ".join(cmd) + "\n\n" + (log if isinstance(log, str)
@@ -383,6 +403,8 @@ def run_matrix(cells: Sequence[tuple[EvalWorld, int]], out_dir: str | Path, *, j
             on_flight(f)
         return f
 
+    if jobs == 1:  # on this thread, so a signal here reaches the flight's wait
+        return [one(c) for c in cells]
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         return list(pool.map(one, cells))
 
@@ -449,6 +471,10 @@ def eval_command(args: argparse.Namespace) -> int:
                   f"wall {f.wall_time_s:.0f} s; goals: {_fmt(f.goals_missed)}"
                   + ("" if f.completed else f" ({f.reason})"), flush=True)
 
+        def on_term(signum: int, frame: Any) -> None:
+            raise KeyboardInterrupt
+
+        previous = signal.signal(signal.SIGTERM, on_term)
         try:
             flown = run_matrix(cells, out, jobs=args.jobs, first_instance=args.first_instance,
                                length_m=args.length, timeout_s=args.timeout,
@@ -456,6 +482,15 @@ def eval_command(args: argparse.Namespace) -> int:
         except ValueError as exc:
             print(f"adit eval: {exc}", file=sys.stderr)
             return 2
+        except KeyboardInterrupt:  # stop the missions in flight; the flown ones are kept
+            for proc in list(_RUNNING):
+                _stop(proc)
+            print("adit eval: interrupted; the flights that ended are in the table",
+                  file=sys.stderr)
+            write_table(read_flights(out), out, header=_header(args))
+            return 130
+        finally:
+            signal.signal(signal.SIGTERM, previous)
     flights = read_flights(out)
     paths = write_table(flights, out, header=_header(args))
     print(paths["md"].read_text())
