@@ -272,6 +272,13 @@ def write_compare_report(out_dir: Path, paper: CompareRun, adit: CompareRun,
         h.append(f"<li>{html.escape(method)}: {link} (run {html.escape(run)}); its report "
                  "holds the paper's figures and tables from that run</li>")
     h.append("</ul>")
+    for c in (paper, adit):  # the paper's figures of each run (its report has their captions)
+        figs = _paper_figures(out_dir, c)
+        if figs:
+            h.append(f"<h2>The paper's figures from the {html.escape(c.method)} run</h2>")
+            h.extend(f"<figure><img src='{html.escape(rel)}' style='max-width:100%'>"
+                     f"<figcaption>{html.escape(label)}</figcaption></figure>"
+                     for label, rel in figs)
     if t:
         h.append("<p>Wall time [s]: " + html.escape(
             ", ".join(f"{k} {v:.0f}" for k, v in t.items())) + "</p>")
@@ -284,6 +291,19 @@ def write_compare_report(out_dir: Path, paper: CompareRun, adit: CompareRun,
             "notes": list(notes), "timings_s": t}
     (out_dir / "compare.json").write_text(json.dumps(data, indent=2, default=str) + "\n")
     return {k: str(out_dir / f"compare.{k}") for k in ("md", "html", "json")}
+
+
+def _paper_figures(base: Path, c: CompareRun) -> list[tuple[str, str]]:
+    """(label, path relative to ``base``) of the paper's figures a run's reconstruction drew
+    (``figures/paper/figNN_*.png``, :mod:`services.inspection.paper_report`)."""
+    if not c.run_dir:
+        return []
+    d = Path(c.run_dir) / "reconstruction" / "figures" / "paper"
+    out = []
+    for f in sorted(d.glob("fig*.png")):
+        num = f.stem[3:5].lstrip("0")
+        out.append((f"Fig. {num} ({c.method} method)", str(f.relative_to(base))))
+    return out
 
 
 Runner = Callable[..., int]

@@ -112,6 +112,8 @@ def _fake_adit(calls: list[tuple[str, ...]]):  # type: ignore[no-untyped-def]
             (out / "report.json").write_text(json.dumps(dict(src.report)))
             (out / "paper_quality.json").write_text(json.dumps(dict(src.paper)))
             (out / "report.html").write_text("<html></html>")
+            (out / "figures" / "paper").mkdir(parents=True)
+            (out / "figures" / "paper" / "fig06_sectors.png").write_bytes(b"png")
         return 0
     return adit
 
@@ -133,6 +135,8 @@ def test_compare_flies_both_methods_on_the_same_world_then_reconstructs_and_repo
     page = (tmp_path / "compare.html").read_text()
     assert "paper method (ours)" in page and "0.250" in page and "30 m" in page
     assert "paper/reconstruction/report.html" in page
+    assert "paper/reconstruction/figures/paper/fig06_sectors.png" in page
+    assert "Fig. 6 (paper method)" in page and "Fig. 6 (adit method)" in page
     assert (tmp_path / "compare.md").read_text().count("|") > 50
 
 
