@@ -17,6 +17,13 @@ arms
 a parent-death signal and also checks the parent pid, so no child outlives a SIGKILLed or
 crashed supervisor. On a normal exit the supervisor SIGKILLs any group still alive.
 
+``[supervisor] standby = true``: once the stack is settled (nothing starting or waiting to
+restart), the supervisor starts one warm spare per restartable service, one a second: the same
+command with ``ADIT_STANDBY=1``, which imports everything and loads the profile, then waits on
+its stdin (:func:`services.runtime.daemon.wait_for_activation`). A restart writes a line to the
+spare instead of starting Python (0.1-0.4 s kill-to-ready instead of seconds; a new spare
+follows), and the stack's stop kills the spares.
+
 One signal (Ctrl-C, ``kill``) stops the stack in reverse dependency order (SIGINT, then SIGTERM
 after ``stop_grace_s``, then SIGKILL after as long again); a second signal, more than half a
 second after the first, SIGKILLs every service at once.
