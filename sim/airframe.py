@@ -35,7 +35,7 @@ All damping is explicit drag (rotor drag, linear + quadratic body drag, rotation
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -55,6 +55,7 @@ __all__ = [
     "GRAVITY_MPS2",
     "G_W",
     "RPM_TO_RADPS",
+    "AirframeErrors",
     "AirframeParams",
     "State",
     "Wrench",
@@ -81,6 +82,36 @@ G_W = np.array([0.0, 0.0, -GRAVITY_MPS2])
 """Gravity vector in the world frame (z up) [m/s^2]."""
 
 RPM_TO_RADPS = 2.0 * math.pi / 60.0
+
+
+@dataclass(frozen=True)
+class AirframeErrors:
+    """How the airframe that flies differs from the model the flight software has of it (on by
+    default; ``enabled = False``, ``--ideal``: the model flies).
+
+    * ``mass_scale``: true mass over the model's, 1.04 (+4 %: a payload or a battery heavier
+      than the model, a camera cage; the inertia is kept);
+    * ``thrust_scale``: true rotor thrust coefficient over the model's, 0.97 (-3 %: a sagging
+      battery spins the rotors slower for the same command, propeller wear).
+
+    Together the vehicle makes 7 % less acceleration per unit of command than the MPC's model
+    says, and needs a hover command 7 % higher: without integral action that is a height
+    offset."""
+
+    enabled: bool = True
+    mass_scale: float = 1.04
+    thrust_scale: float = 0.97
+
+    def __post_init__(self) -> None:
+        if not (0.5 <= self.mass_scale <= 2.0 and 0.5 <= self.thrust_scale <= 2.0):
+            raise ValueError("mass_scale and thrust_scale must be within [0.5, 2]")
+
+    def apply(self, params: AirframeParams) -> AirframeParams:
+        """The airframe that flies, from the model ``params``."""
+        if not self.enabled:
+            return params
+        return replace(params, mass_kg=params.mass_kg * self.mass_scale,
+                       k_thrust=params.k_thrust * self.thrust_scale)
 
 
 # --------------------------------------------------------------------------------------------

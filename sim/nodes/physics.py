@@ -57,6 +57,7 @@ from messages.topics import (
 from services.runtime.bus import RawSample
 from services.runtime.clock import ClockSource
 from services.runtime.service import Service
+from sim.airframe import AirframeErrors
 from sim.physics_core import (
     LockstepTopic,
     PhysicsCore,
@@ -90,7 +91,10 @@ class PhysicsNodeConfig:
     lockstep_topics: tuple[LockstepTopic, ...] = ()
     vehicle: VehicleSpec = field(default_factory=VehicleSpec)
     """The profile's ``[vehicle]``: its ``airframe`` (the T650 class: mass, inertia, thrust,
-    motor lag, drag; SI units) is what flies."""
+    motor lag, drag; SI units) is the model; what flies is it with ``errors``."""
+    errors: AirframeErrors = field(default_factory=AirframeErrors)
+    """The airframe's mismatch against the model (:class:`sim.airframe.AirframeErrors`: +4 %
+    mass, -3 % thrust coefficient), on by default; ``--ideal`` turns it off."""
     end_on_collision: bool = True
     """A collision with the tunnel ends the flight as a failure: time stops there (the
     status keeps reporting it) so nothing flies on through a wall."""
@@ -128,7 +132,7 @@ class PhysicsNode(Service[PhysicsNodeConfig]):
         cfg = self.config
         self.core = PhysicsCore(PhysicsCoreConfig(
             world=cfg.world, physics_hz=cfg.physics_hz, tick_hz=cfg.tick_hz, start=cfg.start,
-            wind=cfg.wind, airframe=cfg.vehicle.airframe))
+            wind=cfg.wind, airframe=cfg.errors.apply(cfg.vehicle.airframe)))
         self.ended = False
         core = self.core
         self._pose_every = max(1, round(cfg.tick_hz / cfg.pose_hz))

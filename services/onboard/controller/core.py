@@ -115,11 +115,42 @@ class ControllerParams:
     """Per-estimate gain of the disturbance-acceleration observer (0 disables it). Off by
     default: in the closed loop of the cores it takes out the drag (0.01 gives < 2 cm ramp
     error), but in the full process stack it destabilised the loop (0.01: a lateral limit
-    cycle of +-0.8 m, +-25 deg roll at 3 m/s; 0.002: a vertical runaway 8 s into the flight),
-    and without it the stack flew 200 m with 0.036 m lateral / 0.044 m vertical centring RMS.
-    The price: no integral action, so the drag leaves a 5-10 cm along-track lag at 3 m/s and
-    a thrust-model error a height offset."""
+    cycle of +-0.8 m, +-25 deg roll at 3 m/s; 0.002: a vertical runaway 8 s into the flight).
+
+    Why (issue 11): its residual is the estimate's velocity change minus the thrust
+    acceleration *at the estimated attitude*, ``T/m R(q_est) e_z``. The attitude reaches the
+    NUC over MAVLink tens of milliseconds after the IMU-driven velocity, and (now) carries the
+    FCU's own estimation error: every attitude error ``delta`` is a phantom acceleration
+    ``g delta`` sideways (and ``T/m sin(tilt) delta`` vertically in a tilted manoeuvre). With
+    the latency the phantom is proportional to the roll rate, so the observer, a 1 s low-pass
+    of it fed back through the MPC, becomes a lagged rate feedback that drives the lateral
+    loop into a limit cycle; in z it integrates the tilted-manoeuvre phantom into seconds of
+    wrong offset (the runaway). In the closed loop of the cores the attitude is exact and on
+    time, so none of this showed there (tests/harness: a 50 ms late attitude alone turns a
+    clean 3 m/s flight with gain 0.002 into a 0.4 m vertical excursion lasting 15 s).
+
+    The fix is at that cause: what a mass or thrust mismatch changes (battery sag, payload)
+    is the thrust's *magnitude*, and the magnitude of the measured specific force
+    ``|dv/dt + g e_z|`` does not depend on the attitude at all: :attr:`thrust_adapt_tau_s`
+    estimates the thrust scale from it, on by default. The drag (the only other steady
+    disturbance) is left as a 5-10 cm along-track lag at 3 m/s."""
     dist_max_mps2: float = 3.0
+    thrust_adapt_tau_s: float = 2.0
+    """Time constant of the thrust-scale estimate ``eta`` [s] (0: off, ``eta = 1``): the ratio
+    of the measured specific-force magnitude (the estimate's velocity change over
+    ``thrust_adapt_window_s``, gravity added back) to the commanded one (``T_cmd / m``),
+    low-passed. The commanded thrust is divided by ``eta``: integral action on the thrust
+    model (zero steady-state height error under a mass or thrust-coefficient mismatch),
+    independent of the attitude estimate (see :attr:`dist_gain` for why that matters)."""
+    thrust_adapt_window_s: float = 0.1
+    """Baseline of the velocity difference [s] (differentiating 100 Hz estimates tick by tick
+    turns every UWB / LiDAR correction step of the EKF into an acceleration spike)."""
+    thrust_scale_bounds: tuple[float, float] = (0.8, 1.25)
+    """``eta`` is clipped to this range."""
+    thrust_adapt_min_height_m: float = 0.3
+    """``eta`` is only learned this far above the lowest height the estimate has had (the
+    floor): on the ground the floor, not the thrust, holds the vehicle up, and the ratio would
+    wind up to ``g m / T`` (a take-off that then never comes)."""
     predict_estimate: bool = True
     """Carry the estimate from its stamp to the tick time (at most ``max_predict_s``) with the
     accelerations the vehicle had meanwhile (thrust at its attitude + the disturbance): over
@@ -438,6 +469,10 @@ class ControllerCore:
         self._u_prev = np.zeros(3)
         self._a_thrust = np.zeros(3)
         self._d_hat = np.zeros(3)
+        self._eta = 1.0
+        self._eta_ref: tuple[int, np.ndarray] | None = None
+        self._z_min: float | None = None
+        self._thr: collections.deque[tuple[int, float]] = collections.deque(maxlen=64)
         self._prev_xv: np.ndarray | None = None
         self._prev_t_ns: int | None = None
         # (tick t_ns, thrust acceleration at the attitude then, commanded acceleration,
@@ -454,6 +489,11 @@ class ControllerCore:
     @property
     def dist_estimate(self) -> np.ndarray:
         return self._d_hat.copy()
+
+    @property
+    def thrust_scale(self) -> float:
+        """The thrust-scale estimate ``eta`` (true over modelled specific force)."""
+        return self._eta
 
     # ---------------------------------------------------------------- reference horizon
 
@@ -527,6 +567,7 @@ class ControllerCore:
 
         x_est = np.hstack([pos, vel])
         self._update_disturbance(estimate.t_ns, x_est)
+        self._update_thrust_scale(estimate.t_ns, x_est)
         x0 = x_est
         q_now = q / np.linalg.norm(q)
         if p.predict_estimate:
@@ -558,6 +599,7 @@ class ControllerCore:
         if self._hist_t and t_ns <= self._hist_t[-1]:  # time went back (a replay): start over
             self._hist.clear()
             self._hist_t.clear()
+            self._thr.clear()
         self._hist.append((t_ns, self._a_thrust.copy(), u_applied.copy(), rates.copy()))
         self._hist_t.append(t_ns)
 
@@ -628,6 +670,39 @@ class ControllerCore:
                     self._d_hat *= p.dist_max_mps2 / nrm
         self._prev_xv = x_est
         self._prev_t_ns = t_est_ns
+
+    def _update_thrust_scale(self, t_est_ns: int, x_est: np.ndarray) -> None:
+        """Thrust-scale estimate (see :attr:`ControllerParams.thrust_adapt_tau_s`)."""
+        p = self.p
+        if p.thrust_adapt_tau_s <= 0.0:
+            return
+        z = float(x_est[2])
+        self._z_min = z if self._z_min is None else min(self._z_min, z)
+        if z < self._z_min + p.thrust_adapt_min_height_m:
+            self._eta_ref = None  # on (or near) the floor: nothing to learn
+            return
+        ref = self._eta_ref
+        if ref is None or t_est_ns < ref[0]:
+            self._eta_ref = (t_est_ns, x_est[3:].copy())
+            return
+        dt = (t_est_ns - ref[0]) * 1e-9
+        if dt < p.thrust_adapt_window_s:
+            return
+        self._eta_ref = (t_est_ns, x_est[3:].copy())
+        if dt > 5.0 * p.thrust_adapt_window_s:
+            return  # a gap (estimates lost): restart the baseline
+        f_meas = float(np.linalg.norm((x_est[3:] - ref[1]) / dt + np.array(
+            [0.0, 0.0, GRAVITY_MPS2])))
+        # the commanded specific force over the baseline (the ticks' raw T / m)
+        cmds = [f for t, f in self._thr if ref[0] <= t < t_est_ns]
+        if not cmds:
+            return
+        f_cmd = sum(cmds) / len(cmds)
+        if f_cmd < 0.3 * GRAVITY_MPS2:
+            return  # a cut: the ratio of small numbers says nothing
+        lo, hi = p.thrust_scale_bounds
+        k = min(dt / p.thrust_adapt_tau_s, 1.0)
+        self._eta = min(max(self._eta + k * (f_meas / f_cmd - self._eta), lo), hi)
 
     def _solve(
         self, x0: np.ndarray, rx: np.ndarray, ra: np.ndarray
@@ -724,6 +799,7 @@ class ControllerCore:
         else:
             thrust_n = m * float(np.dot(f, r_wb[:, 2]))  # PX4: demand projected on body z
         t_full = p.thrust_full_n
+        thrust_n = thrust_n / self._eta  # the thrust model's learned scale (1: off)
         thrust_n = min(max(thrust_n, p.thrust_min_norm * t_full), p.thrust_max_norm * t_full)
         rates = np.asarray(p.att_p) * _quat_err_vec(q, q_d)
         if p.flatness_ff:
@@ -742,7 +818,9 @@ class ControllerCore:
         u_applied = f - np.array([0.0, 0.0, GRAVITY_MPS2])
         self._u_prev = u_applied
         # what the thrust does at the current attitude (for the observer and the prediction)
-        self._a_thrust = thrust_n / m * r_wb[:, 2] - np.array([0.0, 0.0, GRAVITY_MPS2])
+        self._a_thrust = self._eta * thrust_n / m * r_wb[:, 2] - np.array(
+            [0.0, 0.0, GRAVITY_MPS2])
+        self._thr.append((t_ns, thrust_n / m))
         self._remember(t_ns, u_applied, rates)
         cmd = AttitudeRateThrust(
             t_ns=t_ns,
@@ -795,7 +873,7 @@ class ControllerCore:
         cmd = AttitudeRateThrust(
             t_ns=t_ns,
             rates_b_radps=(float(rates[0]), float(rates[1]), float(rates[2])),
-            thrust_norm=min(max(p.hover_thrust_norm, 0.0), 1.0),
+            thrust_norm=min(max(p.hover_thrust_norm / self._eta, 0.0), 1.0),
         )
         return ControllerOutput(
             command=cmd,

@@ -389,3 +389,43 @@ def test_hover_fallback_has_no_prediction():
     ctrl = ControllerCore()
     out = ctrl.step(ControllerInput(0, None, None))
     assert out.fallback and out.predicted_xv_w is None and out.predicted_acc_w is None
+
+
+def _fly_mismatched(p: ControllerParams, ticks: int, att_delay: int = 5):
+    """3 m/s along x at 2 m with the airframe 4 % heavier and its thrust coefficient 3 % lower
+    than the MPC's model (sim.airframe.AirframeErrors), the estimate's attitude 50 ms late (as
+    it reaches the NUC over MAVLink); returns the true heights and the thrust scale."""
+    from dataclasses import replace
+
+    from sim.airframe import AirframeErrors
+
+    af = AirframeErrors().apply(AirframeParams())
+    ctrl, plant = ControllerCore(p), RateLoopPlant(pos_w=(0.0, 0.0, 0.0), airframe=af)
+    hist, z, eta = [], [], []
+    for _ in range(ticks):
+        t = plant.t_ns
+        e = plant.estimate()
+        hist.append(e)
+        e = replace(e, q_wb=hist[max(0, len(hist) - 1 - att_delay)].q_wb)
+        x = 3.0 * max(t * 1e-9 - 3.0, 0.0)  # climb to 2 m for 3 s, then fly
+        zr = min(2.0, 2.0 * t * 1e-9 / 3.0)
+        ref = ref_at(t, (x, 0.0, zr), vel=(3.0 if t > 3e9 else 0.0, 0.0, 0.0))
+        plant.apply(ctrl.step(ControllerInput(t, e, ref)).command)
+        z.append(plant.state.pos_w[2])
+        eta.append(ctrl.thrust_scale)
+    return np.asarray(z), np.asarray(eta)
+
+
+def test_thrust_scale_takes_out_a_mass_mismatch_without_a_limit_cycle():
+    """Under a constant mass/thrust mismatch (7 % less acceleration per command), the thrust
+    scale estimate gives zero steady-state height error and no limit cycle; without it the
+    MPC flies the mismatch as a height offset (issue 11)."""
+    z, eta = _fly_mismatched(ControllerParams(), 3000)
+    late = z[2000:] - 2.0  # 20-30 s
+    assert abs(float(np.mean(late))) < 0.005  # no steady-state error
+    assert float(np.ptp(late)) < 0.01  # and no limit cycle
+    assert eta[-1] == pytest.approx(0.97 / 1.04, abs=0.01)  # the mismatch, learned
+    assert float(np.max(np.abs(np.diff(eta[2000:])))) < 1e-3
+    z0, eta0 = _fly_mismatched(ControllerParams(thrust_adapt_tau_s=0.0), 3000)
+    assert np.all(eta0 == 1.0)
+    assert float(np.mean(z0[2000:])) - 2.0 < -0.05  # the offset it takes out
