@@ -64,3 +64,31 @@ def test_no_onboard_module_names_a_sim_topic(module: Path) -> None:
         if isinstance(node, ast.Constant) and isinstance(node.value, str):
             assert not node.value.startswith("sim/"), (
                 f"{module}:{node.lineno}: names the simulator key {node.value!r}")
+
+
+@pytest.mark.parametrize("module", ["sim/nodes/fcu.py", "sim/fcu/sitl.py"])
+def test_the_fcu_reports_its_own_attitude_estimate_not_the_truth(module: str) -> None:
+    """What the SITL reports over MAVLink (ATTITUDE, ATTITUDE_QUATERNION, ODOMETRY) and flies on
+    is the ``q_wb`` / ``omega_b`` / ``specific_force_b`` of its :class:`FcuSensors`: they must
+    come from its IMU model and attitude estimator (sim.fcu.ahrs), never straight from the
+    simulator's true state (issue 11). Every FcuSensors(...) in the SITL's modules passes names
+    of the estimator's output there, not an attribute of a truth or physics state."""
+    tree = ast.parse((ROOT / module).read_text())
+    calls = [n for n in ast.walk(tree) if isinstance(n, ast.Call)
+             and getattr(n.func, "id", getattr(n.func, "attr", None)) == "FcuSensors"]
+    assert calls, f"{module} builds no FcuSensors"
+    att = [n for n in ast.walk(tree) if isinstance(n, ast.Assign)
+           and [ast.unparse(t) for t in n.targets] == ["att"]]
+    assert att and all(ast.unparse(a.value).startswith("self.imu.sample(") for a in att), (
+        f"{module}: att must be the FcuImuModel's output (self.imu.sample(...))")
+    for call in calls:
+        kw = {k.arg: k.value for k in call.keywords}
+        for field in ("q_wb", "omega_b", "specific_force_b"):
+            value = kw.get(field)
+            assert value is not None, f"{module}:{call.lineno}: FcuSensors without {field}"
+            src = ast.unparse(value)
+            assert isinstance(value, ast.Attribute) and isinstance(value.value, ast.Name), (
+                f"{module}:{call.lineno}: FcuSensors({field}={src}) is not the estimator's")
+            assert value.value.id == "att", (
+                f"{module}:{call.lineno}: FcuSensors({field}={src}) is not taken from the "
+                "attitude estimator's output (att = FcuImuModel.sample(...))")
