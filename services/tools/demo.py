@@ -41,7 +41,7 @@ PAPER = {
 
 def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--length", type=float, default=None, metavar="M",
-                   help="highway section to fly [m] (default 60, 40 with --compare; the paper "
+                   help="highway section to fly [m] (default 60, 30 with --compare; the paper "
                         "flew 200)")
     p.add_argument("--run-dir", default=None, metavar="DIR")
     p.add_argument("--timeout", type=float, default=1500.0, metavar="S",
@@ -49,7 +49,7 @@ def add_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--compare", action="store_true",
                    help="fly the paper's method (deploy/paper.toml) and adit's on the same world "
                         "and seeds, reconstruct both, write one comparison report (issue 16; "
-                        "--length defaults to 40 m then)")
+                        "--length defaults to 30 m then)")
     p.add_argument("--diagnostics", action="store_true",
                    help="only the plumbing check: talker -> listener under the supervisor")
 

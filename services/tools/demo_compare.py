@@ -30,10 +30,12 @@ from typing import Any
 __all__ = ["COMPARE_LENGTH_M", "PUBLISHED", "CompareRun", "compare_rows", "goal_checks",
            "load_compare_run", "run_compare", "write_compare_report"]
 
-COMPARE_LENGTH_M = 40.0
-"""Default ``--compare`` flight [m]: the paper's 200 m twice, with its 1280 x 720 camera at
+COMPARE_LENGTH_M = 30.0
+"""Default ``--compare`` flight [m]. The paper's 200 m twice, with its 1280 x 720 camera at
 10 fps (about a second of rendering per frame on one core) and two reconstructions, takes well
-over an hour on 2 cores; 40 m of each fits the 20 minutes (measured, see the README)."""
+over an hour on 2 cores. Measured on the shared 2-core VM: a 30 m paper-mode flight with its
+camera 213 s, its reconstruction 277 s; adit's run costs less (5 fps), so 30 m of each fits the
+20 minutes with a margin for the machine's load."""
 
 PUBLISHED: Mapping[str, str] = {
     "length": "200 (real highway tunnel); ~250 (simulated mine)",
@@ -181,8 +183,14 @@ def compare_rows(paper: CompareRun, adit: CompareRun) -> list[tuple[str, str, st
              PUBLISHED["tie_majority"], "images with > half their tie points validated [%]"),
         both(lambda c: _classes(c.paper), PUBLISHED["classes"],
              "confidence classes red / yellow / green / blue [%] (Table 2)"),
-        both(lambda c: _f(c.report.get("area_error_pct_median")), PUBLISHED["area"],
-             "area error [%] (median |error| over stations, dense)"),
+        both(lambda c: _f(c.report.get("area_vs_design_pct_median",
+                                       c.report.get("area_error_pct_median"))),
+             PUBLISHED["area"], "area vs the design [%] (median |difference| over stations, "
+             "dense; the paper's measure)"),
+        both(lambda c: _f(c.report.get("area_error_pct_median"))
+             if "area_vs_design_pct_median" in c.report else "n/a",
+             "n/a (no as-built truth)",
+             "area error vs the as-built truth [%] (median |error|, dense; simulation)"),
         both(lambda c: _f(c.report.get("area_error_pct_median_lidar")), "n/a (no LiDAR model)",
              "  LiDAR cross-sections [%]"),
     ]
@@ -213,11 +221,16 @@ def goal_checks(paper: CompareRun, adit: CompareRun) -> list[GoalCheck]:
     out.append(GoalCheck(
         "adit beats paper on centring RMS by >= 5x", None if ratio is None else ratio >= 5.0,
         "n/a" if ratio is None else f"{cp:.3f} / {ca:.3f} m = {ratio:.1f}x"))
+    # against the as-built truth where the report has it (its area_error_pct_* then are the
+    # accuracy, area_vs_design_pct_* the finding), else the older reports' error vs the design
+    truth = "area_vs_design_pct_median" in paper.report and "area_vs_design_pct_median" in \
+        adit.report
     ap, aa = (_num(paper.report.get("area_error_pct_median")),
               _num(adit.report.get("area_error_pct_median")))
+    what = "vs the as-built truth" if truth else "vs the design"
     out.append(GoalCheck(
         "adit beats paper on area error", None if ap is None or aa is None else aa < ap,
-        "n/a" if ap is None or aa is None else f"adit {aa:.2f} % vs paper {ap:.2f} %"))
+        "n/a" if ap is None or aa is None else f"{what}: adit {aa:.2f} % vs paper {ap:.2f} %"))
     return out
 
 

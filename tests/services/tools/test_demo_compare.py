@@ -66,8 +66,16 @@ def test_the_table_has_each_measure_for_both_methods_and_the_published_numbers()
     assert rows["images with > half their tie points validated [%]"][0] == "73 / - / - / -"
     assert rows["confidence classes red / yellow / green / blue [%] (Table 2)"][:2] == (
         "10.0 / 60.0 / 25.0 / 5.0", "n/a")
-    assert rows["area error [%] (median |error| over stations, dense)"] == (
-        "0.90", "0.85", PUBLISHED["area"])
+    # an older report's area error is against the design; a newer one has both
+    design = "area vs the design [%] (median |difference| over stations, dense; the paper's " \
+        "measure)"
+    truth = "area error vs the as-built truth [%] (median |error|, dense; simulation)"
+    assert rows[design] == ("0.90", "0.85", PUBLISHED["area"])
+    assert rows[truth][:2] == ("n/a", "n/a")
+    newer = CompareRun("paper", report={"area_vs_design_pct_median": 0.92,
+                                        "area_error_pct_median": 0.31})
+    rows2 = {r[0]: r[1:] for r in compare_rows(newer, ADIT)}
+    assert rows2[design][0] == "0.92" and rows2[truth][0] == "0.31"
     assert rows["  LiDAR cross-sections [%]"][:2] == ("0.80", "n/a")
 
 
