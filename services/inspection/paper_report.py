@@ -431,15 +431,35 @@ def _fig6(g: FlightGraph, half: float, path: Path) -> str | None:
 
 
 def _scatter3d(ax: Any, xyz: NDArray, colors: Any, s: float = 0.5, **kw: Any) -> Any:
-    return ax.scatter(xyz[:, 0], xyz[:, 1], xyz[:, 2], c=colors, s=s, depthshade=False, **kw)
+    # the few outliers beyond the 0.5-99.5 percentile box are not drawn (they set the limits
+    # of an equal-axes view otherwise)
+    lo, hi = np.nanpercentile(xyz, 0.5, axis=0), np.nanpercentile(xyz, 99.5, axis=0)
+    keep = np.all((xyz >= lo) & (xyz <= hi), axis=1)
+    c = colors[keep] if isinstance(colors, np.ndarray) and len(colors) == len(xyz) else colors
+    return ax.scatter(xyz[keep, 0], xyz[keep, 1], xyz[keep, 2], c=c, s=s, depthshade=False,
+                      **kw)
 
 
-def _equal3d(ax: Any, xyz: NDArray) -> None:
-    lo, hi = np.nanpercentile(xyz, 1, axis=0), np.nanpercentile(xyz, 99, axis=0)
-    mid, r = (lo + hi) / 2, float((hi - lo).max()) / 2
-    ax.set_xlim(mid[0] - r, mid[0] + r)
-    ax.set_ylim(mid[1] - r, mid[1] + r)
-    ax.set_zlim(mid[2] - r, mid[2] + r)
+def _roof_cut(xyz: NDArray, centres: NDArray) -> tuple[NDArray[np.bool_], float]:
+    """The points below 1.5 m above the cameras' median height (the roof cut away, so that a
+    view from above shows the floor, the walls and the camera track inside) and that height."""
+    z0 = float(np.median(centres[:, 2])) if len(centres) else float(np.median(xyz[:, 2]))
+    cut = z0 + 1.5
+    return xyz[:, 2] <= cut, cut
+
+
+def _equal3d(ax: Any, xyz: NDArray, centres: NDArray | None = None) -> None:
+    """Axis limits from the points' 0.5-99.5 percentiles (and the cameras), one scale on all
+    three axes (the box's aspect follows the extents: a tunnel stays long and thin)."""
+    pts = xyz if centres is None or not len(centres) else np.vstack([xyz, centres])
+    lo, hi = np.nanpercentile(pts, 0.5, axis=0), np.nanpercentile(pts, 99.5, axis=0)
+    if centres is not None and len(centres):
+        lo, hi = np.minimum(lo, centres.min(axis=0)), np.maximum(hi, centres.max(axis=0))
+    span = np.maximum(hi - lo, 1e-3)
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(span / span.max()), zoom=1.1)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
@@ -448,22 +468,25 @@ def _equal3d(ax: Any, xyz: NDArray) -> None:
 def _fig8(m: ModelArrays, path: Path) -> str:
     plt = _plt()
     fig = plt.figure(figsize=(10, 5))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
+    low, cut = _roof_cut(m.xyz, m.centres)
     k = _sub(m.xyz, 30000)
+    k = k[low[k]]
     _scatter3d(ax, m.xyz[k], m.rgb[k] / 255.0, s=0.6)
     ax.scatter(m.centres[:, 0], m.centres[:, 1], m.centres[:, 2], c="tab:blue", s=12,
                marker="s", label="camera position per image")
     fwd = m.r_w_opt[:, :, 2] * 1.5
     ax.quiver(m.centres[:, 0], m.centres[:, 1], m.centres[:, 2], fwd[:, 0], fwd[:, 1],
               fwd[:, 2], color="tab:blue", lw=0.6)
-    _equal3d(ax, np.vstack([m.xyz[k], m.centres]))
+    _equal3d(ax, m.xyz[k], m.centres)
     ax.view_init(elev=25, azim=-60)
     ax.legend(fontsize=7)
     ax.set_title("Fig. 8: camera position of each image and the sparse scene (SfM)")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
-    return f"{len(m.names)} registered images, {len(m.xyz)} sparse points in their own colours."
+    return (f"{len(m.names)} registered images, {len(m.xyz)} sparse points in their own "
+            f"colours (the roof above z = {cut:.1f} m cut away to show the cameras).")
 
 
 def _fig9(inp: PaperFigureInputs, path: Path) -> str | None:
@@ -504,14 +527,17 @@ def _fig13(inp: PaperFigureInputs, path: Path) -> str:
     m = inp.model
     within = np.array([inp.ci_within.get(int(i), 0) for i in m.point_ids], dtype=np.float64)
     fig = plt.figure(figsize=(10, 5))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
+    low, cut = _roof_cut(m.xyz, m.centres)
     k = _sub(m.xyz, 30000)
+    k = k[low[k]]
     sc = _scatter3d(ax, m.xyz[k], within[k], s=0.8, cmap="RdYlBu", vmin=0,
                     vmax=max(3.0, float(np.percentile(within, 99)) if len(within) else 3.0))
     fig.colorbar(sc, ax=ax, shrink=0.6, label="images within the 95 % interval")
-    _equal3d(ax, m.xyz[k])
+    _equal3d(ax, m.xyz[k], m.centres)
     ax.view_init(elev=25, azim=-60)
-    ax.set_title("Fig. 13: the confidence model (sparse points; red: not validated)")
+    ax.set_title(f"Fig. 13: the confidence model (sparse points below z = {cut:.1f} m; red: "
+                 "not validated)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -527,19 +553,22 @@ def _fig14(inp: PaperFigureInputs, path: Path) -> str | None:
     if not len(pts) or not len(m.centres):
         return None
     fx, fy, cx, cy, w, h = inp.intrinsics
+    low, cut = _roof_cut(pts, m.centres)
     k = _sub(pts, 60000)
+    k = k[low[k]]
     cnt = overlap_counts(pts[k], m.centres, m.r_w_opt, fx, fy, cx, cy, int(w), int(h))
     plt = _plt()
     fig = plt.figure(figsize=(10, 5))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
     sc = _scatter3d(ax, pts[k], np.minimum(cnt, 10), s=0.6, cmap="RdYlBu", vmin=1, vmax=10)
     ax.scatter(m.centres[:, 0], m.centres[:, 1], m.centres[:, 2], c="k", s=8, marker="s",
                label="camera locations")
     fig.colorbar(sc, ax=ax, shrink=0.6, label="overlapping images (10: > 9)")
-    _equal3d(ax, pts[k])
+    _equal3d(ax, pts[k], m.centres)
     ax.view_init(elev=25, azim=-60)
     ax.legend(fontsize=7)
-    ax.set_title("Fig. 14: camera locations and image overlap")
+    ax.set_title(f"Fig. 14: camera locations and image overlap (roof above z = {cut:.1f} m "
+                 "cut away)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -561,7 +590,7 @@ def _fig15(inp: PaperFigureInputs, path: Path) -> str:
     xyz, rgb, surf = _model_rgb(inp)
     plt = _plt()
     fig = plt.figure(figsize=(10, 5.5))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot(projection="3d", computed_zorder=False)
     k = _sub(xyz, 80000)
     _scatter3d(ax, xyz[k], rgb[k] / 255.0, s=0.6)
     _equal3d(ax, xyz[k])
@@ -600,7 +629,7 @@ def _fig20(inp: PaperFigureInputs, path: Path) -> str:
     views = (("(a) isometric", 30, -55), ("(b) front (along +x)", 0, -180),
              ("(c) side (from the left)", 0, -90))
     for i, (title, elev, azim) in enumerate(views):
-        ax = fig.add_subplot(1, 3, i + 1, projection="3d")
+        ax = fig.add_subplot(1, 3, i + 1, projection="3d", computed_zorder=False)
         _scatter3d(ax, xyz[k], rgb[k] / 255.0, s=0.5)
         _equal3d(ax, xyz[k])
         ax.view_init(elev=elev, azim=azim)
@@ -623,12 +652,15 @@ def _fig21(inp: PaperFigureInputs, path: Path) -> str:
     cols = np.array([_T2_COLOURS[c] for c, _, _ in TABLE2] + ["0.7"])
     plt = _plt()
     fig = plt.figure(figsize=(13, 4.5))
-    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    ax = fig.add_subplot(1, 2, 1, projection="3d", computed_zorder=False)
+    low, cut = _roof_cut(m.xyz, m.centres)
     k = _sub(m.xyz, 30000)
+    k = k[low[k]]
     _scatter3d(ax, m.xyz[k], cols[cls[k]], s=0.8)
-    _equal3d(ax, m.xyz[k])
+    _equal3d(ax, m.xyz[k], m.centres)
     ax.view_init(elev=25, azim=-60)
-    ax.set_title("confidence map (Table 2's classes by GSD)", fontsize=9)
+    ax.set_title(f"confidence map (Table 2's classes by GSD), below z = {cut:.1f} m",
+                 fontsize=9)
     ax2 = fig.add_subplot(1, 2, 2)
     rows = inp.paper.table2
     x = np.arange(len(rows))
