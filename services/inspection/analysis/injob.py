@@ -120,6 +120,12 @@ def report_items(job: JobAnalysis) -> list[tuple[str, Any]]:
                      "(grey in the map, empty in the raster and CSV files), never the design. "
                      f"Cell noise (1.4826 MAD of the residual) "
                      f"{_mm(an.detection.sigma_m)} mm."))
+    sig, need = an.detection.sigma_m, an.cfg.spall_min_depth_m / 3.0
+    if np.isfinite(sig) and sig > need:
+        out.append(("p", f"**warning:** the cloud's cell noise ({_mm(sig)} mm) is above a third "
+                         f"of the {_mm(an.cfg.spall_min_depth_m)} mm spalling criterion "
+                         f"({_mm(need)} mm): pockets shallower than ~{_mm(5 * sig)} mm cannot "
+                         "be told from noise, and the anomaly list below holds noise."))
     out.append(("img", ("Deviation from the design, unrolled (grey: not measured; boxes: "
                         "anomalies)", job.files.get("deviation_map_png", ""))))
     rows = [[a.kind.value, f"{a.station_start_m:.2f}-{a.station_end_m:.2f}",

@@ -78,6 +78,7 @@ def test_clearance_and_score_in_the_report(highway, tmp_path):
     assert job.files["deviation_map_png"] in imgs and job.files["clearance_png"] in imgs
     text = " ".join(str(x) for _, x in items)
     assert "not measured" in text and "precision 1.0" in text
+    assert "**warning:** the cloud's cell noise" not in text  # 3 mm noise: fine for 20 mm
     pdf = write_pdf([("h1", "adit inspection report"), *items], out, tmp_path / "r.pdf")
     data = pdf.read_bytes()
     assert data.startswith(b"%PDF") and data.count(b"/Type /Page\n") + data.count(
@@ -104,3 +105,12 @@ def test_a_cloud_off_the_design_is_an_error_not_a_crash(tmp_path):
     job = analyse_job(np.random.default_rng(0).normal(50.0, 1.0, (500, 3)), design, tmp_path)
     assert job.analysis is None and "near the design" in job.error
     assert "Not analysed" in report_items(job)[1][1]
+
+
+def test_a_noisy_cloud_is_flagged(tmp_path):
+    """Range noise of 3 cm (a poor dense cloud): the report says the anomaly list is noise."""
+    t = built_tunnel("metro", 8.0, seed=2)
+    design = RunDesign(t.design.centreline, t.design.profiles, "x")
+    job = analyse_job(t.sample(1500.0, 0.03, 1), design, tmp_path)
+    assert job.analysis.detection.sigma_m > 0.007
+    assert any("the anomaly list below holds noise" in str(x) for _, x in report_items(job))
