@@ -355,6 +355,11 @@ def run_compare(out_dir: Path, length_m: float, timeout_s: float, adit: Runner) 
         "reconstructions fit 20 minutes on 2 cores: the paper's camera renders about a frame "
         "a second on one core at 10 fps (twice adit's 5 fps); `adit demo --compare --length "
         "200` flies the paper's length (over an hour here).",
+        f"The paper's tie-point bins (50 / 100 / 200 m between a pair's cameras) need "
+        f"baselines a {length_m:g} m flight cannot have: every pair falls in the first; Table "
+        "2's classes are by GSD, and the simulated 1280 x 720 camera a few metres from the "
+        "lining resolves ~1 cm, so nearly every point is 'blue' (the paper's GoPro model was "
+        "mostly 'yellow', 4.5 cm).",
         "Centring against the simulator's true section centre (evaluation only); area error "
         "against the 70.72 m² design, which the as-built lining deviates from by a few cm "
         "(see the README), so both methods' area errors include that real deviation.",
