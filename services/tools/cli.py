@@ -152,6 +152,10 @@ COMMANDS: dict[str, tuple[str, _Adder, str]] = {
                     lambda p: importlib.import_module("services.inspection.commands")
                     .add_reconstruct_args(p),
                     "services.inspection.commands:reconstruct"),
+    "chunked": ("a long run reconstructed in overlapping chunks on a Dask cluster, merged "
+                "and analysed (deviation map, anomalies, clearance, exports)",
+                lambda p: importlib.import_module("services.inspection.chunked_job").add_args(p),
+                "services.inspection.chunked_job:chunked"),
     "sections": ("cross-sections, deviation map, anomalies and clearance of any point cloud "
                  "(PLY, LAS/LAZ, E57) against a design profile",
                  lambda p: importlib.import_module("services.inspection.analysis.commands")

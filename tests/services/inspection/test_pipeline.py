@@ -213,6 +213,16 @@ def test_reconstruct_end_to_end(synth: SynthRun) -> None:
         assert (out / "figures" / f"{fig}.png").stat().st_size > 1000, fig
     assert (out / "colmap" / "sparse" / "cameras.bin").is_file()
     assert "figures/sections.png" in (out / "report.html").read_text()
+    # the inspection analysis beside the report (issue 14): map, anomalies, clearance, exports
+    for name in ("analysis.json", "deviation_map.png", "deviation_map.npz", "anomalies.csv",
+                 "sections.dxf", "sections.csv", "stations.csv", "cloud.las", "cloud.ply",
+                 "report.pdf"):
+        assert (out / name).is_file(), name
+    assert (out / "report.pdf").read_bytes().startswith(b"%PDF")
+    an = json.loads((out / "analysis.json").read_text())
+    assert an["axis"]["source"] == "given" and an["summary"]["map_coverage"] < 1.0
+    assert an["clearance"]["envelope"]["name"] == "road_box_9.0x4.8"  # the highway's default
+    assert "deviation_map.png" in (out / "report.html").read_text()
     # the paper's figures from this run (issue 16; no navigator graph recorded here)
     page = (out / "report.html").read_text()
     for fig in ("fig08_cameras_sparse", "fig09_matches", "fig13_confidence_model",
@@ -232,6 +242,24 @@ def test_reconstruct_end_to_end(synth: SynthRun) -> None:
         "n_points", "n_validated", "validated_fraction", "variation_median_m")}),
         [(b["share_of_tie_points"], b["share_images_majority_validated"])
          for b in pq["tie_points"]], [(c["colour"], c["percentage"]) for c in pq["table2"]])
+
+
+def test_chunked_reconstruction_of_the_run(synth: SynthRun, tmp_path: Path, capsys) -> None:
+    """``adit chunked`` (issue 14): the run in two overlapping chunks on a local Dask cluster
+    of 2 workers, merged, analysed, reported."""
+    out = tmp_path / "chunked"
+    rc = main(["chunked", str(synth.folder), "--chunk-length", "7", "--overlap", "3",
+               "--workers", "2", "--memory-limit", "2GiB", "--out", str(out)])
+    printed = capsys.readouterr()
+    assert rc == 0, printed.err
+    ch = json.loads((out / "chunks.json").read_text())
+    assert ch["n_chunks"] == 2 and ch["n_workers"] == 2
+    assert all(c["error"] is None and c["n_registered"] >= 3 for c in ch["chunks"])
+    assert ch["seams"][0]["n_shared"] >= 2
+    for name in ("dense.ply", "report.html", "report.pdf", "analysis.json",
+                 "deviation_map.png", "sections.dxf", "cloud.las"):
+        assert (out / name).is_file(), name
+    assert "Seams" in (out / "report.html").read_text()
 
 
 def test_empty_run_folder_is_a_clear_error(tmp_path: Path, capsys) -> None:
