@@ -145,7 +145,10 @@ def anchor_rows_under_roof(world: Any, layouts: Any) -> list[dict[str, Any]] | N
     if design is None or design.profiles is None:
         return None
     crown = min(float(np.ptp(p.points[:, 1])) for p in design.profiles.profiles)
-    rows = [dataclasses.asdict(lay) for lay in layouts]
+    # an unset field (first_station_m = None: the layout's default) is left out: a profile
+    # override is TOML, which has no null
+    rows = [{k: v for k, v in dataclasses.asdict(lay).items() if v is not None}
+            for lay in layouts]
     moved = False
     for row in rows:
         if row["height_m"] > crown + 1e-6:  # above the roof: no wall there to stand on

@@ -126,3 +126,7 @@ def test_the_second_anchor_row_stands_under_the_roof(kind: str, height: float) -
     assert [lay.height_m for lay in uwb.extra_layouts] == [height]
     world = load_profile(DEFAULT_PROFILE, out).world
     assert len(place_anchors(build_world(world), uwb.layout, uwb.extra_layouts)) == 6
+    # the supervisor hands the overrides to every process as TOML (no null in it)
+    from services.runtime.supervisor.runner import override_args
+
+    assert override_args(out)
