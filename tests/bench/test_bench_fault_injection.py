@@ -1,31 +1,56 @@
-"""The fault-injection matrix (issue 12), ``make bench``: SIGKILL of each onboard service once
-in NAVIGATE on a 25 m highway flight in lockstep. Each must end with 0 collisions, the mission's
-length flown and landed; the restart-to-ready time is printed and checked against the 1 s goal
-separately (``test_restart_to_ready_goal``), so a slow cold start does not hide a flight result.
-``make test`` flies the navigator case only (tests/services/onboard/test_fault_injection.py)."""
+"""The fault-injection matrix (issue 12), ``make bench``: 25 m highway flights in lockstep, each
+with one fault from 8 m of NAVIGATE on (tests/harness/fault_flight.py), ``[supervisor] standby``
+on (a warm spare per restartable service):
+
+* SIGKILL of each onboard service (and of the recorder): 0 collisions, the mission's length
+  flown and landed; the restart-to-ready time is printed and checked against the 1 s goal
+  separately (``test_restart_to_ready_goal``), so a slow restart does not hide a flight result.
+  The camera recorder is killed with the camera off (it runs, but has no frames to store: the
+  camera on two cores slows a flight past the bench's time).
+* the recorder's kill: the recording's gap (the last message of the killed recorder's file to
+  the first of the next file) <= 1 s of wall time.
+* a hostile peer publishing waypoints 1 km to the side for 5 s: 0 collisions, completes.
+* a 30 % UWB NLOS rate for the whole flight (the sim's default is 15 %): 0 collisions,
+  completes, EKF RMSE bounded (< 0.5 m).
+* the MAVLink link FCU <-> bridge dropped for 3 s: 0 collisions, lands (the FCU's offboard-loss
+  failsafe may end the mission early: the distance is printed, not asserted).
+* a 1 s LiDAR dropout: HOLD, then NAVIGATE again, completes.
+* the estimate gone for good (the localisation SIGSTOPped in NAVIGATE): the lateral drift of
+  the landing that follows is printed (the issue's "no 1.5 m drift"; asserted < 1.0 m).
+
+``make test`` flies the navigator kill, the LiDAR dropout and the hostile peer with a recorder
+crash (tests/services/onboard/test_fault_injection.py).
+"""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 
 from tests.services.onboard.test_fault_injection import (
+    LENGTH_M,
     check_flight,
     check_restart_goal,
     fly_with_kill,
 )
 
-ONBOARD = ["navigator", "localisation", "mavlink_bridge", "tracker", "controller", "mission"]
+ONBOARD = ["navigator", "localisation", "mavlink_bridge", "tracker", "controller", "mission",
+           "camera_recorder", "recorder"]
 _faults: dict[str, dict] = {}
 
 
 @pytest.mark.timeout(600)
 @pytest.mark.parametrize("service", ONBOARD)
 def test_sigkill_in_navigate_completes_the_mission(tmp_path: Path, service: str) -> None:
-    summary, fault, log = fly_with_kill(tmp_path / "run", service)
+    extra = ("--set", "services.camera_recorder.enabled=true") \
+        if service == "camera_recorder" else ()
+    summary, fault, log = fly_with_kill(tmp_path / "run", service, extra=extra)
     _faults[service] = fault
     check_flight(summary, fault, log)
+    if service == "recorder":
+        assert fault["recording_gap_s"] is not None and fault["recording_gap_s"] <= 1.0, fault
 
 
 @pytest.mark.parametrize("service", ONBOARD)
@@ -33,3 +58,51 @@ def test_restart_to_ready_goal(service: str) -> None:
     if service not in _faults:
         pytest.skip("its flight did not run")
     check_restart_goal(_faults[service])
+
+
+def _no_collision_completes(summary: dict, log: str) -> None:
+    assert summary["collisions"] == 0, log
+    assert summary["landed"], log
+    assert summary["distance_m"] >= LENGTH_M - 2.0, log
+
+
+@pytest.mark.timeout(600)
+def test_hostile_waypoints_are_fenced_off(tmp_path: Path) -> None:
+    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=(
+        "--hostile-waypoints", "5"))
+    print(json.dumps({"hostile_sent": fault.get("hostile_sent"), "phases": fault["phases"],
+                      **{k: summary.get(k) for k in ("distance_m", "collisions",
+                                                     "centring_lateral_max_m")}}))
+    assert fault["hostile_sent"] > 0, log
+    _no_collision_completes(summary, log)
+
+
+@pytest.mark.timeout(600)
+def test_a_30_percent_nlos_rate_keeps_the_error_bounded(tmp_path: Path) -> None:
+    summary, _, log = fly_with_kill(tmp_path / "run", "", extra=(
+        "--set", "services.uwb.params.nlos_prob=0.3"))
+    print(json.dumps({k: summary.get(k) for k in ("distance_m", "collisions", "ekf_rmse_m",
+                                                  "centring_lateral_max_m")}))
+    _no_collision_completes(summary, log)
+    assert summary["ekf_rmse_m"] < 0.5, summary
+
+
+@pytest.mark.timeout(600)
+def test_a_3_s_link_drop_recovers(tmp_path: Path) -> None:
+    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=("--link-drop-s", "3"))
+    print(json.dumps({"link_dropped": fault.get("link_dropped"), "phases": fault["phases"],
+                      **{k: summary.get(k) for k in ("distance_m", "collisions", "landed")}}))
+    assert fault["link_dropped"] > 0, log
+    assert summary["collisions"] == 0 and summary["landed"], log
+
+
+@pytest.mark.timeout(600)
+def test_a_landing_without_the_estimate_stays_centred(tmp_path: Path) -> None:
+    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=(
+        "--freeze", "localisation"))
+    print(json.dumps({"landing_lateral_drift_m": fault.get("landing_lateral_drift_m"),
+                      "phases": fault["phases"],
+                      **{k: summary.get(k) for k in ("distance_m", "collisions", "landed")}}))
+    assert summary["collisions"] == 0, log
+    assert fault["landing_lateral_drift_m"] is not None, log
+    assert fault["landing_lateral_drift_m"] < 1.0, fault

@@ -11,15 +11,22 @@ end with 0 collisions and the mission's whole length flown and landed.
 A 1 s LiDAR dropout (the simulated LiDAR blind for 1 s of sim time from station 12 m: no scan
 at all) must lead to HOLD, then NAVIGATE again, and the same outcome.
 
-``make test`` flies one representative kill (the navigator: the lockstep deadlock of the issue)
-and the dropout.
-The whole matrix (every onboard service) is ``tests/bench/test_bench_fault_injection.py``
-(``make bench``): each flight takes minutes on a loaded two-core machine.
+A hostile peer (an anonymous bus session) publishes waypoints 1 km to the side, fresh-stamped,
+for 5 s of NAVIGATE while the recorder is SIGKILLed: the geofences reject the waypoints (0
+collisions, the mission completes), and the recording's gap (the killed recorder's last kept
+message to its successor's first) is at most 1 s of wall time (its open chunk, at most
+``flush_interval_s`` = 0.5 s, plus the restart).
+
+``make test`` flies one representative kill (the navigator: the lockstep deadlock of the issue),
+the dropout and the hostile peer with the recorder crash.
+The whole matrix (every onboard service, the NLOS rate, the link drop, the estimate gone while
+landing) is ``tests/bench/test_bench_fault_injection.py`` (``make bench``): each flight takes
+minutes on a loaded two-core machine.
 
 The restart-to-ready time (SIGKILL -> the new process's liveliness token) is measured and
-printed; the issue's goal is <= 1 s, which needs a warm process start the supervisor does not
-have yet (a cold Python start with numpy/zenoh/pybullet imports takes seconds here), so it is
-reported, not asserted, in ``make test`` (see ``check_restart_goal``).
+printed; the flights run with ``[supervisor] standby`` (a warm spare per service), and the
+<= 1 s goal is asserted without a flight in tests/services/runtime/test_fault_restart.py (a
+flight's restarts share two cores with the lockstep sim: reported here, not asserted).
 """
 
 from __future__ import annotations
@@ -96,3 +103,17 @@ def test_a_one_second_lidar_dropout_holds_then_resumes(tmp_path: Path) -> None:
     assert phases[i:i + 3] == ["navigate", "hold", "navigate"], (fault["phases"], log)
     assert summary["collisions"] == 0 and summary["landed"], log
     assert summary["distance_m"] >= LENGTH_M - 2.0, log
+
+
+@pytest.mark.processes
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_hostile_peer_and_a_recorder_crash_leave_the_mission_and_its_recording(
+        tmp_path: Path) -> None:
+    summary, fault, log = fly_with_kill(tmp_path / "run", "recorder",
+                                        extra=("--hostile-waypoints", "5"))
+    print({k: fault.get(k) for k in ("hostile_sent", "recording_gap_s", "recording_gap_sim_s")})
+    check_flight(summary, fault, log)
+    assert fault["hostile_sent"] > 0, log
+    assert fault["recording_gap_s"] is not None, (fault, log)
+    assert fault["recording_gap_s"] <= 1.0, fault
