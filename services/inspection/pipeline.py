@@ -54,7 +54,9 @@ Cross-sections: on the **dense** cloud (photogrammetric surface) at stations eve
 or a settings file, recorded in the report). A station whose coverage of the design perimeter
 fails the gate is *not measured* (no area); unmeasured sectors are gaps, reported and drawn,
 never filled with the design. Stations outside the flown stretch (first to last registered
-camera) are listed but not counted. When the run has LiDAR scans the dense cloud is first put
+camera), or never whole in a registered camera's frame (the first metres after take-off, for
+a forward camera: :func:`stations_in_full_view`), are listed but not counted, and the coverage
+statistics are over the others. When the run has LiDAR scans the dense cloud is first put
 on the LiDAR's scale by a similarity ICP (:mod:`services.inspection.register`): the SfM model
 is metric only through the position priors, and a 0.15 % scale error from the estimate's
 along-track error is 0.3 % of area; the points stay photogrammetric. The scale's uncertainty
@@ -149,6 +151,7 @@ __all__ = [
     "load_run",
     "run_pipeline",
     "scale_uncertainty",
+    "stations_in_full_view",
     "tie_points_vs_distance",
 ]
 
@@ -821,16 +824,21 @@ def run_pipeline(run: RunData, out_dir: str | Path, options: PipelineOptions | N
         # -------------------------------------------------------------- report
         with st.stage("report"):
             flown = None
+            in_view: set[float] = set()
             if design is not None and len(reg_c):
                 s_c, _ = design.centreline.world_to_section(reg_c)
                 flown = (float(s_c.min()), float(s_c.max()))
+                reg = set(res.registered)
+                in_view = stations_in_full_view(
+                    sorted({m.station for m in (*sections, *lidar_sections)}), design,
+                    [f for f in chosen if f.name in reg], k)
             rep = _build_report(
                 run, selection, sel, chosen, res, dense, opt,
                 registration=registration,
                 groundtruth_source=str(truth.source) if truth is not None else None,
                 groundtruth_stretch=gt_stretch, sections=sections,
                 lidar_sections=lidar_sections, sections_prior=sections_prior,
-                design_area=design_area, flown=flown, true_areas=true_areas,
+                design_area=design_area, flown=flown, in_view=in_view, true_areas=true_areas,
                 prior_scale_sigma=_prior_scale_sigma(res, chosen, design),
                 gt_dense=gt_dense, gt_sparse=gt_sparse,
                 ties=ties, conf=conf, cent=cent,
@@ -892,22 +900,56 @@ class _Block:
     coverage_median: float | None
     sector_min: dict[str, float] | None
     deviation_max_abs: float | None
+    never_in_view: int
+
+
+def stations_in_full_view(stations, design: RunDesign, frames: list[Frame], k: Intrinsics,
+                          spacing_m: float = 0.25) -> set[float]:
+    """The ``stations`` [m] whose whole design section (its boundary sampled every
+    ``spacing_m``) lies in front of and inside the frame of at least one of the ``frames``'
+    cameras (their recorded optical-frame poses, pinhole ``k``). A station that no camera
+    ever framed whole cannot reach full coverage whatever the lighting (a forward camera
+    taking off at the portal frames a station whole only from ~10 m before it)."""
+    if not frames:
+        return set()
+    t = np.array([f.position_w_m for f in frames], dtype=np.float64)
+    r = np.array([quat_to_matrix(f.q_w_opt) for f in frames])  # optical -> world
+    out = set()
+    for st in stations:
+        prof = design.profiles.at(float(st)).resampled(spacing_m)
+        ring = design.centreline.section_to_world(float(st), prof.points)  # (P, 3)
+        pc = np.einsum("cpj,cji->cpi", ring[None, :, :] - t[:, None, :], r)  # (C, P, 3)
+        z = pc[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = k.fx * pc[..., 0] / z + k.cx
+            v = k.fy * pc[..., 1] / z + k.cy
+        ok = (z > 0) & (u >= -0.5) & (u <= k.width - 0.5) & (v >= -0.5) & (v <= k.height - 0.5)
+        if np.any(ok.all(axis=1)):
+            out.add(float(st))
+    return out
 
 
 def _sections_block(sections, flown: tuple[float, float] | None = None,
-                    true_areas: dict[float, float] | None = None) -> _Block:
+                    true_areas: dict[float, float] | None = None,
+                    in_view: set[float] | None = None) -> _Block:
     """Rows for the report and their statistics. A station *counts* when it is measured
-    (passed the gate) and, when known, inside the ``flown`` stretch of stations between the
-    first and the last registered camera (a station beyond the landing point is seen only
-    from afar, at a grazing angle). ``true_areas`` (station -> the as-built section's area,
+    (passed the gate), inside the ``flown`` stretch of stations between the first and the
+    last registered camera (when known; a station beyond the landing point is seen only from
+    afar, at a grazing angle) and was whole in a camera's frame (``in_view``, when given:
+    :func:`stations_in_full_view`). ``true_areas`` (station -> the as-built section's area,
     evaluation only) gives each row its error against the truth; the error statistics are
     over the counted stations. Coverage statistics are over the stations of the flown
-    stretch, measured or not (what the flight failed to see counts against it)."""
+    stretch that a camera framed whole, measured or not (what the flight could see and
+    failed to measure counts against it)."""
     truths = true_areas or {}
     rows, err, vsd, cov, sectors, dev = [], [], [], [], [], []
-    not_measured = 0
+    not_measured = never = 0
     for m in sections:
         inside = flown is None or flown[0] <= m.station <= flown[1]
+        viewed = in_view is None or m.station in in_view
+        if inside and not viewed:
+            never += 1
+        inside = inside and viewed
         counts = bool(m.area_measured and inside)
         d = m.to_dict()
         gaps = tuple(GapResult(**g) for g in d.pop("gaps"))
@@ -915,7 +957,8 @@ def _sections_block(sections, flown: tuple[float, float] | None = None,
         a_true = a_true if a_true is not None and np.isfinite(a_true) else None
         e = (100.0 * (m.area - a_true) / a_true) if (a_true and m.area_measured) else None
         rows.append(StationResult(
-            **d, gaps=gaps, in_flown_stretch=inside, counted=counts,
+            **d, gaps=gaps, in_flown_stretch=flown is None or flown[0] <= m.station <= flown[1],
+            in_full_view=viewed, counted=counts,
             true_area_m2=_r(a_true), area_error_pct=_r(e),
             true_area_vs_design_pct=_r(100.0 * (a_true - m.design_area) / m.design_area)
             if a_true else None))
@@ -933,7 +976,7 @@ def _sections_block(sections, flown: tuple[float, float] | None = None,
     return _Block(tuple(rows), _pct_stats(err), _pct_stats(vsd)[0],
                   sum(r.counted for r in rows), not_measured,
                   _r(min(cov)) if cov else None, _r(float(np.median(cov))) if cov else None,
-                  sector_min, _r(max(dev)) if dev else None)
+                  sector_min, _r(max(dev)) if dev else None, never)
 
 
 def _prior_scale_sigma(res, chosen: list[Frame], design: RunDesign | None) -> float | None:
@@ -1026,16 +1069,22 @@ def _build_report(run: RunData, selection: SelectionSummary, sel, chosen: list[F
                   groundtruth_source: str | None,
                   groundtruth_stretch: tuple[float, float] | None, sections: list,
                   lidar_sections: list, sections_prior: list, design_area: float | None,
-                  flown: tuple[float, float] | None, true_areas: dict[float, float],
+                  flown: tuple[float, float] | None, in_view: set[float],
+                  true_areas: dict[float, float],
                   prior_scale_sigma: float | None, gt_dense, gt_sparse, ties: TiePoints,
                   conf: ConfidenceSummary, cent: CentringSeries, exports: Exports,
                   timings: dict) -> ReconstructionReport:
     rms = [s.rms_reprojection_px for s in res.per_image.values()]
-    dense_b = _sections_block(sections, flown, true_areas)
-    lidar_b = _sections_block(lidar_sections, flown, true_areas)
-    prior_b = _sections_block(sections_prior, flown, true_areas)
+    dense_b = _sections_block(sections, flown, true_areas, in_view)
+    lidar_b = _sections_block(lidar_sections, flown, true_areas)  # it scans all round
+    prior_b = _sections_block(sections_prior, flown, true_areas, in_view)
     scale, warnings = scale_uncertainty(registration, prior_scale_sigma,
                                           has_lidar=bool(run.lidar))
+    if sections and dense_b.never_in_view:
+        warnings.append(
+            f"{dense_b.never_in_view} station(s) of the flown stretch were never whole in a "
+            "registered camera's frame (the first metres after take-off, seen only ahead of "
+            "a forward camera): listed, not counted, not in coverage_min")
     if sections and dense_b.not_measured:
         warnings.append(
             f"{dense_b.not_measured} station(s) of the flown stretch not measured (coverage "
@@ -1098,6 +1147,7 @@ def _build_report(run: RunData, selection: SelectionSummary, sel, chosen: list[F
         stations=dense_b.rows,
         stations_counted=dense_b.counted,
         stations_not_measured=dense_b.not_measured,
+        stations_never_in_full_view=dense_b.never_in_view,
         coverage_min=dense_b.coverage_min,
         coverage_median=dense_b.coverage_median,
         coverage_by_sector_min=dense_b.sector_min,

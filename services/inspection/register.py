@@ -105,7 +105,7 @@ def register_similarity(
     *,
     max_dist_m: float = 0.3,
     trim: float = 0.9,
-    max_iter: int = 30,
+    max_iter: int = 60,
     sample: int = 200_000,
     tol_scale: float = 1e-5,
     tol_rot_rad: float = 1e-5,

@@ -287,6 +287,8 @@ def _sections_lines(r: ReconstructionReport) -> list[tuple[str, Any]]:
         ["design area [m²]", _fmt(r.design_area_m2), "design"],
         ["stations counted (measured, flown stretch)", _fmt(r.stations_counted), "dense"],
         ["stations of the flown stretch not measured", _fmt(r.stations_not_measured), "dense"],
+        ["stations of the flown stretch never whole in a camera's frame",
+         _fmt(r.stations_never_in_full_view), "-"],
         ["perimeter coverage, min / median", f"{_fmt(r.coverage_min)} / "
                                              f"{_fmt(r.coverage_median)}", "dense"],
         ["coverage per sector, min", ", ".join(f"{k} {_fmt(v)}" for k, v in

@@ -205,7 +205,9 @@ class StationResult:
     + overbreak, over the measured bins only: ``mean``, ``std``, ``rms``, ``min``, ``max``,
     ``p95_abs`` [m], ``max_overbreak_angle_deg``, ``max_underbreak_angle_deg``; empty when
     nothing was measured); ``in_flown_stretch`` (between the first and last registered
-    camera), ``counted`` (measured and in the flown stretch: counts in the statistics).
+    camera), ``in_full_view`` (the whole design section was inside a registered camera's
+    frame at least once; a forward camera never frames the first metres after take-off),
+    ``counted`` (measured, in the flown stretch and in full view: counts in the statistics).
 
     The evaluation (simulation only, null without ground truth): ``true_area_m2`` (the
     as-built mesh's section, :func:`services.inspection.groundtruth.true_section_areas`),
@@ -226,6 +228,7 @@ class StationResult:
     longest_gap_m: float
     deviation_vs_design_m: Mapping[str, float]
     in_flown_stretch: bool
+    in_full_view: bool
     counted: bool
     true_area_m2: float | None = None
     area_error_pct: float | None = None
@@ -389,9 +392,11 @@ class ReconstructionReport:
     ``measurement_settings`` (:class:`~services.inspection.sections.SectionSettings`: station
     spacing, slab width, the coverage gate, ...), ``measurement_settings_source``
     (``defaults`` or the settings file), ``stations`` (:class:`StationResult` rows),
-    ``stations_counted`` (measured, in the flown stretch), ``stations_not_measured`` (in the
-    flown stretch, failing the gate), ``coverage_min`` / ``coverage_median`` (over the
-    stations of the flown stretch, measured or not), ``coverage_by_sector_min`` (per sector,
+    ``stations_counted`` (measured, in the flown stretch, in full view),
+    ``stations_not_measured`` (in the flown stretch and in full view, failing the gate),
+    ``stations_never_in_full_view`` (in the flown stretch, never whole in a camera's frame),
+    ``coverage_min`` / ``coverage_median`` (over the stations of the flown stretch in full
+    view, measured or not), ``coverage_by_sector_min`` (per sector,
     the same stations), the finding: ``area_vs_design_pct_median`` (median |area vs design|
     over the counted stations), ``deviation_vs_design_m_max_abs`` (the largest |deviation|
     of the measured lining from the design); the accuracy against the **true as-built**
@@ -446,6 +451,7 @@ class ReconstructionReport:
     stations: tuple[StationResult, ...]
     stations_counted: int
     stations_not_measured: int
+    stations_never_in_full_view: int
     coverage_min: float | None
     coverage_median: float | None
     coverage_by_sector_min: Mapping[str, float] | None

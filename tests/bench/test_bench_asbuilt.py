@@ -9,7 +9,9 @@ errors on (the profile's defaults: LiDAR range noise and bias, IMU, UWB, camera 
 motion blur, auto-exposure), reconstructs with ``adit reconstruct`` on the frozen default
 settings (:class:`services.inspection.sections.SectionSettings`) and keeps the run under
 ``recordings/bench_asbuilt/<world>-<seed>/`` (a case whose report is there is not flown again
-unless ``ADIT_BENCH_REDO=1``).
+unless ``ADIT_BENCH_REDO=1``). A variant of the flight (another camera mount, LED power, ...)
+runs with ``ADIT_BENCH_SET="KEY=VALUE;KEY=VALUE"`` (``adit mission --set``) under
+``recordings/bench_asbuilt/<ADIT_BENCH_VARIANT>/``, and the summary reads that folder.
 
 The summary pools every **counted** station (measured: it passed the coverage gate; inside
 the flown stretch) of every run and prints median / p95 / max of |area error| against the
@@ -32,7 +34,8 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-RESULTS = ROOT / "recordings" / "bench_asbuilt"
+RESULTS = ROOT / "recordings" / "bench_asbuilt" / os.environ.get("ADIT_BENCH_VARIANT", "")
+OVERRIDES = [kv for kv in os.environ.get("ADIT_BENCH_SET", "").split(";") if kv.strip()]
 WORLDS = ("highway", "metro")
 SEEDS = (1, 2, 3)
 LENGTH_M = 35.0
@@ -62,7 +65,7 @@ def test_bench_asbuilt_flight(world: str, seed: int) -> None:
         t0 = time.perf_counter()
         rc = _adit("mission", "--world", world, "--seed", str(seed), "--length", str(LENGTH_M),
                    "--camera", "--run-dir", str(run), "--no-status", "--timeout", "700",
-                   log=log, timeout=800)
+                   *[a for kv in OVERRIDES for a in ("--set", kv)], log=log, timeout=800)
         t1 = time.perf_counter()
         assert (run / "summary.json").is_file(), f"the flight made no summary (rc {rc}): {log}"
         rc = _adit("reconstruct", str(run), "--out", str(run / "reconstruction"),
@@ -103,7 +106,8 @@ def summarise(runs: list[tuple[str, dict, dict]]) -> dict:
     per_run = {}
     for name, r, t in runs:
         counted = [s for s in r["stations"] if s["counted"] and s["area_error_pct"] is not None]
-        flown = [s for s in r["stations"] if s["in_flown_stretch"]]
+        flown = [s for s in r["stations"]
+                 if s["in_flown_stretch"] and s.get("in_full_view", True)]
         err += [abs(s["area_error_pct"]) for s in counted]
         cov += [s["coverage"] for s in flown]
         sel += r["images_selected"]

@@ -302,7 +302,7 @@ def _report(**changes) -> ReconstructionReport:
     station = StationResult(10.0, 500, True, None, 70.5, 70.72, -0.31, 0.97,
                             {"left_wall": 1.0, "crown": 0.9, "right_wall": 1.0, "floor": 1.0},
                             False, (GapResult(80.0, 95.0, 0.9),), 0.9, {"mean": 0.01}, True,
-                            True, true_area_m2=70.6, area_error_pct=-0.14,
+                            True, True, true_area_m2=70.6, area_error_pct=-0.14,
                             true_area_vs_design_pct=-0.17)
     rep = ReconstructionReport(
         run=RunSummary("run", 3, 3, 1.0, 2.0, 2.0, 150.0, PoseSource.CAMERA_POSE, False,
@@ -321,7 +321,8 @@ def _report(**changes) -> ReconstructionReport:
         scale=ScaleUncertainty("priors", 0.05, 0.1, 0.05, None, None, True),
         design_area_m2=70.72, measurement_settings=SectionSettings().to_dict(),
         measurement_settings_source="defaults", stations=(station,), stations_counted=1,
-        stations_not_measured=0, coverage_min=0.97, coverage_median=0.97,
+        stations_not_measured=0, stations_never_in_full_view=0, coverage_min=0.97,
+        coverage_median=0.97,
         coverage_by_sector_min={"crown": 0.9}, area_vs_design_pct_median=0.31,
         deviation_vs_design_m_max_abs=0.05, area_error_pct_median=0.14,
         area_error_pct_p95=0.14, area_error_pct_max=0.14,
