@@ -1006,9 +1006,11 @@ def _prior_scale_sigma(res, chosen: list[Frame], design: RunDesign | None) -> fl
 
 
 def scale_uncertainty(registration: LidarRegistration | None, prior_sigma: float | None,
-                        has_lidar: bool) -> tuple[ScaleUncertainty, list[str]]:
+                      has_lidar: bool, lidar_median_range_m: float | None = None
+                      ) -> tuple[ScaleUncertainty, list[str]]:
     """The report's ``scale`` block and the warnings about the scale (see
-    :class:`~services.inspection.results.ScaleUncertainty`)."""
+    :class:`~services.inspection.results.ScaleUncertainty`). ``lidar_median_range_m``: the
+    LiDAR returns' median range, for what a range offset of the LiDAR makes of an area."""
     warn: list[str] = []
     prior_pct = None if prior_sigma is None else 100.0 * prior_sigma
     if registration is not None and registration.status == "registered":
@@ -1026,12 +1028,22 @@ def scale_uncertainty(registration: LidarRegistration | None, prior_sigma: float
                 f"the LiDAR fit changed the priors' scale by {registration.scale_change_pct:+.3f}"
                 f" %, more than 3 x their along-track uncertainty ({prior_pct:.3f} %): the "
                 "position priors drifted along the track")
+        per_cm = (200.0 * 0.01 / lidar_median_range_m
+                  if lidar_median_range_m and lidar_median_range_m > 0 else None)
+        if per_cm is not None:
+            # a range offset moves every return along its ray: in a tube round the sensor a
+            # similarity fit takes it for a scale, which nothing else in the run can tell apart
+            warn.append(
+                f"the scale is the LiDAR's: a range offset of the LiDAR (not observable in "
+                f"this fit) makes {per_cm:.2f} % of area per cm at its median range "
+                f"{lidar_median_range_m:.1f} m")
         return ScaleUncertainty(
             source="lidar", sigma_pct=_r(sigma, 5),
             area_sigma_pct=_r(2.0 * sigma, 5) if sigma is not None else None,
             prior_scale_sigma_pct=_r(prior_pct, 5),
             lidar_vs_prior_scale_pct=registration.scale_change_pct,
-            converged=registration.converged, ok=ok), warn
+            converged=registration.converged, ok=ok,
+            area_pct_per_cm_lidar_range_offset=_r(per_cm, 4)), warn
     if registration is not None:
         warn.append(f"the LiDAR registration failed ({registration.status}): the metric "
                     "scale is the position priors' only")
@@ -1045,6 +1057,15 @@ def scale_uncertainty(registration: LidarRegistration | None, prior_sigma: float
         area_sigma_pct=_r(2.0 * prior_pct, 5) if prior_pct is not None else None,
         prior_scale_sigma_pct=_r(prior_pct, 5), lidar_vs_prior_scale_pct=None,
         converged=None, ok=registration is None or registration.status == "registered"), warn
+
+
+def _median_range(run: RunData) -> float | None:
+    """Median range [m] of the run's LiDAR returns (every 16th of each scan), or ``None``."""
+    r = [np.linalg.norm(np.asarray(sc.xyzi[::16, :3], dtype=np.float64), axis=1)
+         for sc in run.lidar]
+    a = np.concatenate(r) if r else np.zeros(0)
+    a = a[np.isfinite(a) & (a > 0)]
+    return float(np.median(a)) if len(a) else None
 
 
 def _fmt_pct(v: float | None) -> str:
@@ -1079,7 +1100,8 @@ def _build_report(run: RunData, selection: SelectionSummary, sel, chosen: list[F
     lidar_b = _sections_block(lidar_sections, flown, true_areas)  # it scans all round
     prior_b = _sections_block(sections_prior, flown, true_areas, in_view)
     scale, warnings = scale_uncertainty(registration, prior_scale_sigma,
-                                          has_lidar=bool(run.lidar))
+                                        has_lidar=bool(run.lidar),
+                                        lidar_median_range_m=_median_range(run))
     if sections and dense_b.never_in_view:
         warnings.append(
             f"{dense_b.never_in_view} station(s) of the flown stretch were never whole in a "

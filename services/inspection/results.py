@@ -166,7 +166,9 @@ class ScaleUncertainty:
     not in it); ``lidar_vs_prior_scale_pct`` (the LiDAR fit's scale change: how far the
     priors' scale was off; null without a fit); ``converged`` (the LiDAR fit's; null without
     one); ``ok`` (false when the scale cannot be trusted: the fit did not converge, or it
-    failed; the ``warnings`` say why)."""
+    failed; the ``warnings`` say why); ``area_pct_per_cm_lidar_range_offset`` (what a range
+    offset of the LiDAR, which a similarity fit cannot tell from a scale, makes of an area per
+    cm: ``2 x 1 cm / median range``; null without the LiDAR fit)."""
 
     source: str
     sigma_pct: float | None
@@ -175,6 +177,7 @@ class ScaleUncertainty:
     lidar_vs_prior_scale_pct: float | None
     converged: bool | None
     ok: bool
+    area_pct_per_cm_lidar_range_offset: float | None = None
 
 
 @dataclass(frozen=True)

@@ -38,6 +38,12 @@ def test_a_non_converged_registration_is_a_warning(cloud: np.ndarray) -> None:
         LidarRegistration(status="registered", **done.to_dict()), prior_sigma=None,
         has_lidar=True)
     assert scale.ok and scale.converged and not warnings
+    # the LiDAR's range offset, which the fit cannot see, is said per cm
+    scale, warnings = scale_uncertainty(
+        LidarRegistration(status="registered", **done.to_dict()), prior_sigma=None,
+        has_lidar=True, lidar_median_range_m=4.0)
+    assert scale.area_pct_per_cm_lidar_range_offset == pytest.approx(0.5)
+    assert len(warnings) == 1 and "0.50 % of area per cm" in warnings[0]
     assert scale.sigma_pct is not None and 0.0 < scale.sigma_pct < 0.05
     assert scale.area_sigma_pct == pytest.approx(2 * scale.sigma_pct, abs=1e-5)
     assert scale.lidar_vs_prior_scale_pct == pytest.approx(100 * (1 / 1.02 - 1), abs=0.02)
@@ -48,6 +54,7 @@ def test_a_scale_far_from_the_priors_and_no_lidar_are_said() -> None:
                             converged=True, iterations=5, scale_sigma_pct=0.002)
     scale, warnings = scale_uncertainty(reg, prior_sigma=2e-4, has_lidar=True)
     assert scale.ok and len(warnings) == 1 and "drifted along the track" in warnings[0]
+    assert scale.area_pct_per_cm_lidar_range_offset is None  # no range known
     scale, warnings = scale_uncertainty(None, prior_sigma=2e-4, has_lidar=False)
     assert scale.source == "priors" and scale.sigma_pct == pytest.approx(0.02)
     assert warnings == ["no LiDAR scans in the run: the metric scale is the position "
