@@ -40,8 +40,10 @@ class HeadingParams:
     """Tuning of :class:`HeadingCore`.
 
     * ``initial_std_rad``: 1-sigma of the offset before the first fix (the FCU's boot heading:
-      a few degrees); ``initial_rate_std_radps``: of its rate (the FCU's z gyro bias, ~0.1 to
-      0.5 deg/s);
+      a few degrees); ``initial_rate_std_radps``: of its rate (the FCU's residual z gyro bias,
+      0.1 deg/s for the ICM-42688-P; a larger prior lets the short-term wobble of the FCU's yaw
+      through manoeuvres pass for a rate, which then runs away while no fix comes: measured
+      +1.2 deg over a 10 s landing with 0.3 deg/s);
     * ``angle_noise_rad_rts``: angle random walk of the FCU's yaw [rad/sqrt(s)] (its gyro's
       white noise, vibration included); ``rate_noise_radps_rts``: random walk of the rate
       [rad/s/sqrt(s)] (the gyro's bias instability, with margin);
@@ -52,7 +54,7 @@ class HeadingParams:
     """
 
     initial_std_rad: float = math.radians(3.0)
-    initial_rate_std_radps: float = math.radians(0.3)
+    initial_rate_std_radps: float = math.radians(0.1)
     angle_noise_rad_rts: float = 1.0e-3
     rate_noise_radps_rts: float = 1.0e-4
     min_std_rad: float = 0.003
