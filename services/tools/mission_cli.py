@@ -130,12 +130,13 @@ def mission_overrides(args: argparse.Namespace, profile_path: str | Path) -> dic
         fields = _fields(spec)
         if "mode" in fields and args.mode is not None:
             out[f"services.{name}.params.mode"] = args.mode
-        if spec.kind == "localisation" and "axis" in fields and world.get("kind") != "highway" \
-                and not world.get("centreline_path"):
+        if spec.kind == "localisation" and "axis" in fields and world.get("kind") != "highway":
             # The EKF's axis fusion measures against the [world]'s *design* axis: the highway
-            # and a mesh flown with its design files (--centreline) have one; the mine drift
-            # and a bare mesh have none (their walls are the as-built truth), so there it is
-            # off (and so, for now, in the other built-in families).
+            # tunnel is built to its design profile; the mine drift and a bare mesh have none
+            # (their walls are the as-built truth), so there it is off. The families and a
+            # mesh flown with its design files have a design, but the fusion is off there
+            # too for now: on a horseshoe mesh with its own design files (lay-by at mid
+            # length) the estimate ran 2 m off at the lay-by and the drone hit the wall.
             out[f"services.{name}.params.axis.enabled"] = False
         if spec.kind == "sim.uwb" and world.get("kind") == "mine" and "extra_layouts" in fields:
             # the mine drift is 4-5 m high: its second anchor row goes under the roof

@@ -69,7 +69,8 @@ def test_a_mesh_with_design_files_gives_the_onboard_its_design(tmp_path: Path) -
                                   str(files["centreline_csv"])), DEFAULT_PROFILE)
     assert out["world.profile_path"] == str(files["profiles"].resolve())
     assert out["world.centreline_path"] == str(files["centreline_csv"].resolve())
-    assert "services.localisation.params.axis.enabled" not in out  # the design axis is there
+    # the design axis is there, but its fusion is off outside the highway for now
+    assert out["services.localisation.params.axis.enabled"] is False
     profile = load_profile(DEFAULT_PROFILE, out)
     assert profile.world.has_design
     assert world_of(profile).profiles is not None
