@@ -196,8 +196,8 @@ def flight_from_summary(world: EvalWorld, seed: int, instance: int, summary: dic
     target, flown = s.get("target_length_m"), _num(s, "mission_distance_m")
     far_enough = not isinstance(target, int | float) or (
         math.isfinite(flown) and flown >= COMPLETION_FRACTION * float(target))
-    if s.get("sim_failure"):
-        reason = f"{reason}; sim: {s['sim_failure']}" if reason else f"sim: {s['sim_failure']}"
+    if s.get("sim_failure"):  # what ended the flight, before the mission's last word
+        reason = f"sim: {s['sim_failure']}" + (f"; mission: {reason}" if reason else "")
     f = EvalFlight(
         world=world.name, seed=seed, instance=instance,
         completed=bool(s.get("landed")) and far_enough,
@@ -247,8 +247,16 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+MD_REASON_CHARS = 110
+"""The markdown table's ``reason`` is cut to this many characters (the CSV and JSON have it
+whole)."""
+
+
 def _cells(f: EvalFlight) -> list[str]:
-    return [_fmt(getattr(f, c)) for c in COLUMNS]
+    cells = [_fmt(getattr(f, c)) for c in COLUMNS]
+    if len(cells[-1]) > MD_REASON_CHARS:
+        cells[-1] = cells[-1][:MD_REASON_CHARS - 3] + "..."
+    return cells
 
 
 def write_table(flights: Sequence[EvalFlight], out_dir: str | Path, *,

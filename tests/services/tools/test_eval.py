@@ -74,6 +74,9 @@ def test_goals():
     none = ev.flight_from_summary(ev.world_named("twin"), 3, 2, None, 5.0, "/r", "crashed")
     assert not none.completed and none.collisions is None and math.isnan(none.ekf_rmse_m)
     assert none.reason == "crashed" and "collisions" in none.goals_missed
+    hit = _flight("rail", 1, landed=False, collisions=1, final_reason="following",
+                  sim_failure="physics: collision with the tunnel")
+    assert hit.reason == "sim: physics: collision with the tunnel; mission: following"
 
 
 def test_table_files_and_summary_rows(tmp_path: Path):
@@ -88,6 +91,9 @@ def test_table_files_and_summary_rows(tmp_path: Path):
     assert [ln.split(" | ")[0] for ln in lines[1:5]] == ["| highway", "| highway", "| mine",
                                                          "| rail"]  # matrix order
     assert "boom" in md and "completion, collisions" in md
+    long = _flight("box", 2, landed=False, final_reason="x" * 500)
+    md = ev.write_table([long], tmp_path / "long")["md"].read_text()
+    assert "x" * (ev.MD_REASON_CHARS - 3) + "..." in md and "x" * ev.MD_REASON_CHARS not in md
 
     rows = list(csv.reader(paths["csv"].open()))
     assert tuple(rows[0]) == ev.COLUMNS and len(rows) == 1 + 4 + 4
