@@ -30,7 +30,13 @@ import numpy as np
 import pybullet as p
 
 from domain.camera import Intrinsics
-from services.inspection.chunks import ChunkOptions, reconstruct_chunked, similarity
+from domain.design import highway_design
+from services.inspection.chunks import (
+    ChunkOptions,
+    reconstruct_chunked,
+    seam_sections,
+    similarity,
+)
 from services.inspection.reconstruct import FrameInput
 from sim.pybullet_world import connect_direct, load_tunnel_into_pybullet
 from sim.sensors.camera import Camera, CameraConfig
@@ -94,6 +100,10 @@ def test_bench_chunked_reconstruction(tmp_path: Path) -> None:
             s_true = similarity(res.merged_centres(k), truth[idx])[0]
             print(f"    chunk {k}: images {res.ranges[k]}, registered {len(c.names)}/"
                   f"{c.n_images}, timings {c.timings_s}, scale vs truth {s_true - 1:+.2e}")
+        design = highway_design(path_m + 20.0)
+        for cmp in seam_sections(res, design, design.centreline):
+            print(f"    seam {cmp['chunks']} on the dense surface: {cmp['stations']} stations, "
+                  f"radius step {cmp['radius_step_median']}, area step {cmp['area_step_pct']} %")
         for s in res.seams:
             step = s.seam_scale_step
             area = None if step is None else 100 * ((1 + abs(step)) ** 2 - 1)

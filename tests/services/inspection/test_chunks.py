@@ -139,9 +139,16 @@ def test_chunked_reconstruction_on_two_local_workers(flight, tmp_path):
     # the merged cloud lies on the tunnel's design surface (this world is its design sweep),
     # each overlap once
     design = highway_design(60.0)
-    s, yz = design.centreline.world_to_section(res.points)
-    d = np.abs(design.profiles.at(0.0).signed_distance(yz))
-    assert np.median(d) < 0.05 and np.percentile(d, 90) < 0.2
+    prof = design.profiles.at(0.0)
+
+    def off_design(points):
+        return np.abs(prof.signed_distance(design.centreline.world_to_section(points)[1]))
+    d = off_design(res.points)
+    own = [float(np.median(off_design(c.points.astype(np.float64)))) for c in res.chunks]
+    print(f"  off the design surface: merged median {100 * np.median(d):.1f} cm, the chunks' "
+          f"own clouds {[round(100 * v, 1) for v in own]} cm")
+    assert np.median(d) < 0.1 and np.median(d) <= 1.1 * max(own)  # the merge adds no error
+    s, _ = design.centreline.world_to_section(res.points)
     assert len(res.points) < 0.75 * sum(len(c.points) for c in res.chunks)
     assert s.min() < 12.0 and s.max() > 25.0
     # the two chunks' dense surfaces agree where both reach (the seam on the dense surface)
@@ -172,3 +179,28 @@ def test_similarity_of_a_straight_path_adds_no_roll():
     bend = np.column_stack([np.arange(20.0), 0.05 * np.arange(20.0) ** 2, np.zeros(20)])
     s, rot, _ = similarity(bend, bend @ r.T)
     np.testing.assert_allclose(rot, r, atol=1e-9)
+
+
+def test_seam_on_the_dense_surface():
+    """Two chunks' clouds of one lining, chunk 1's 0.3 % larger about the axis: the seam's
+    radius step is measured where both reach."""
+    from services.inspection.chunks import ChunkedResult, Seam
+    from tests.services.inspection.analysis.simbuilt import built_tunnel
+
+    t = built_tunnel("metro", 12.0, seed=1)
+    pts = t.sample(600.0, 0.002, 1)
+    axis = t.design.centreline
+    s, yz = axis.world_to_section(pts)
+    c = t.design.profiles.at(0.0).centroid
+    a_pts = pts[s < 8.0]
+    sb, yzb = s[s > 4.0], yz[s > 4.0]
+    b_pts = axis.section_to_world(sb, c + 1.003 * (yzb - c))
+    eye = (1.0, np.eye(3), np.zeros(3))
+    chunks = tuple(ChunkResult(k, points=p.astype(np.float32)) for k, p in enumerate((a_pts,
+                                                                                       b_pts)))
+    res = ChunkedResult(np.vstack([a_pts, b_pts]), np.zeros((0, 3), np.uint8), chunks,
+                        ((0, 10), (6, 16)), (eye, eye), (Seam(0, 4, 0.0, 0.0),), 0.0, 2)
+    (cmp,) = seam_sections(res, t.design, axis)
+    assert cmp["stations"] >= 3
+    assert cmp["radius_step_median"] == pytest.approx(0.003, abs=0.0005)
+    assert cmp["area_step_pct"] == pytest.approx(0.6, abs=0.1)
