@@ -19,6 +19,18 @@ the flown stretch) of every run and prints median / p95 / max of |area error| ag
 flown stretch (every station, measured or not), cloud-to-mesh and F-scores per run, and the
 scale's convergence, beside the issue's goals. It asserts only that the runs happened: the
 figures are reported, not tuned on.
+
+Measured 2026-12-18 on the shared 2-core VM (load 2-3; each flight ~80-100 s and each
+reconstruction ~110-120 s of wall time), camera tilted 5 deg up (deploy/mission.toml): only
+3 of the 6 cases ran (highway seeds 1 and 2, metro seed 1; the heavy lock's queue held the
+rest). 13 counted stations: |area error| vs the true as-built median 0.42 %, p95 1.49 %, max
+1.55 % (goals 0.10 / 0.25 / 0.5 %); highway alone 0.25-0.26 % median per run, metro 1.02 %
+(every metro station low: the LiDAR fit moved the scale by -0.42 %, and a LiDAR range offset
+is 0.57 % of area per cm at the metro's 3.5 m median range); coverage min 0.89 over the
+stations in full view (a highway station just after take-off, crown 42 %), median 1.0; cloud
+to mesh median 5.6-8.3 cm, F@2cm 0.11-0.13, F@5cm 0.37-0.53 (goals 1 cm, 0.80, 0.95);
+155 of 171 selected images registered (the unregistered ones at landing). With the level
+camera (highway seed 1) 2 of 7 stations were measured (crown 0-68 % at three).
 """
 
 from __future__ import annotations
