@@ -12,11 +12,13 @@ on (a warm spare per restartable service):
 * a hostile peer publishing waypoints 1 km to the side for 5 s: 0 collisions, completes.
 * a 30 % UWB NLOS rate for the whole flight (the sim's default is 15 %): 0 collisions,
   completes, EKF RMSE bounded (< 0.5 m).
-* the MAVLink link FCU <-> bridge dropped for 3 s: 0 collisions, lands (the FCU's offboard-loss
-  failsafe may end the mission early: the distance is printed, not asserted).
+* the MAVLink link FCU <-> bridge dropped for 3 s (realtime 0.3x): 0 collisions, lands (the
+  FCU's offboard-loss failsafe may end the mission early: the distance is printed, not
+  asserted). Fails as of 2026-12-18 (README, Faults): the SITL descends without a position.
 * a 1 s LiDAR dropout: HOLD, then NAVIGATE again, completes.
-* the estimate gone for good (the localisation SIGSTOPped in NAVIGATE): the lateral drift of
-  the landing that follows is printed (the issue's "no 1.5 m drift"; asserted < 1.0 m).
+* the estimate gone for good (the localisation SIGSTOPped in NAVIGATE; realtime 0.3x): the
+  lateral drift of the landing that follows is printed (the issue's "no 1.5 m drift"; asserted
+  < 1.0 m; 0.78 m measured).
 
 ``make test`` flies the navigator kill, the LiDAR dropout and the hostile peer with a recorder
 crash (tests/services/onboard/test_fault_injection.py).
@@ -36,6 +38,10 @@ from tests.services.onboard.test_fault_injection import (
     fly_with_kill,
 )
 
+REALTIME = ("--set", 'services.physics.params.mode="realtime"',
+            "--set", "services.physics.params.realtime_factor=0.3")
+"""A missing estimate waives its lockstep gate at 0.01x real time: a fault that stops the
+estimate for seconds of sim time is flown in realtime (at a factor two cores hold)."""
 ONBOARD = ["navigator", "localisation", "mavlink_bridge", "tracker", "controller", "mission",
            "camera_recorder", "recorder"]
 _faults: dict[str, dict] = {}
@@ -89,7 +95,8 @@ def test_a_30_percent_nlos_rate_keeps_the_error_bounded(tmp_path: Path) -> None:
 
 @pytest.mark.timeout(600)
 def test_a_3_s_link_drop_recovers(tmp_path: Path) -> None:
-    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=("--link-drop-s", "3"))
+    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=("--link-drop-s", "3",
+                                                                     *REALTIME))
     print(json.dumps({"link_dropped": fault.get("link_dropped"), "phases": fault["phases"],
                       **{k: summary.get(k) for k in ("distance_m", "collisions", "landed")}}))
     assert fault["link_dropped"] > 0, log
@@ -99,7 +106,7 @@ def test_a_3_s_link_drop_recovers(tmp_path: Path) -> None:
 @pytest.mark.timeout(600)
 def test_a_landing_without_the_estimate_stays_centred(tmp_path: Path) -> None:
     summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=(
-        "--freeze", "localisation"))
+        "--freeze", "localisation", *REALTIME))
     print(json.dumps({"landing_lateral_drift_m": fault.get("landing_lateral_drift_m"),
                       "phases": fault["phases"],
                       **{k: summary.get(k) for k in ("distance_m", "collisions", "landed")}}))
