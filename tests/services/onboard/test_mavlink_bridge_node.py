@@ -41,6 +41,7 @@ from services.runtime.bus import Bus
 from services.runtime.clock import WallClock
 from services.runtime.registry import resolve_kind
 from services.runtime.service import ServiceContext
+from sim.fcu.ahrs import FcuImuErrors
 from sim.fcu.control import RateSetpoint
 from sim.fcu.mavlink_server import Px4Mode
 from sim.fcu.sitl import Sitl, SitlConfig
@@ -111,8 +112,10 @@ class Feeder:
 @pytest.fixture
 def rig() -> Iterator[tuple[Bus, Sitl, MavlinkBridgeNode]]:
     bridge_port = _free_udp_port()
+    # a perfect FCU IMU: this checks the bridge's plumbing (the SITL's attitude reaches the bus
+    # unchanged), not the FCU's estimator (tests/sim/test_fcu_attitude.py)
     sitl = Sitl(SitlConfig(api_bind_port=0, api_remote_port=_free_udp_port(), nuc_bind_port=0,
-                           nuc_remote_port=bridge_port))
+                           nuc_remote_port=bridge_port, imu_errors=FcuImuErrors(enabled=False)))
     bus = Bus.in_memory()
     cfg = MavlinkBridgeNodeConfig(udp_bind_host="127.0.0.1", udp_bind_port=bridge_port,
                                   udp_remote_port=sitl.port("nuc"),
