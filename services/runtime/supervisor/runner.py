@@ -449,15 +449,20 @@ class Supervisor:
         except OSError as exc:
             return self.core.spawn_failed(name, now, str(exc))
         log.note(f"started pid {proc.pid}: {shlex.join(cmd)}")
+        self._children[name] = self._child(name, proc, log)
+        self._health.pop(name, None)
+        return self.core.spawned(name, now, proc.pid)
+
+    def _child(self, name: str, proc: subprocess.Popen[bytes], log: _LogFile) -> _Child:
+        """``proc`` (a started service or its standby) with a thread pumping its output into
+        ``log``; finished readers are dropped from the list the shutdown joins."""
         assert proc.stdout is not None
         reader = threading.Thread(target=_pump, args=(proc.stdout, log), name=f"log-{name}",
                                   daemon=True)
         reader.start()
         self._readers = [r for r in self._readers if r.is_alive()]
         self._readers.append(reader)
-        self._children[name] = _Child(name, proc, proc.pid, reader)
-        self._health.pop(name, None)
-        return self.core.spawned(name, now, proc.pid)
+        return _Child(name, proc, proc.pid, reader)
 
     # ------------------------------------------------------------------ standbys
     def _keep_standbys(self, now: float) -> None:
@@ -500,13 +505,7 @@ class Supervisor:
             log.note(f"standby could not start: {exc}")
             return
         log.note(f"standby pid {proc.pid} started")
-        assert proc.stdout is not None
-        reader = threading.Thread(target=_pump, args=(proc.stdout, log), name=f"log-{name}",
-                                  daemon=True)
-        reader.start()
-        self._readers = [r for r in self._readers if r.is_alive()]
-        self._readers.append(reader)
-        self._standbys[name] = _Child(name, proc, proc.pid, reader)
+        self._standbys[name] = self._child(name, proc, log)
 
     def _activate_standby(self, name: str) -> _Child | None:
         """The standby of ``name``, told to go on (None: there is none, or it is gone)."""
