@@ -27,8 +27,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["COMPARE_LENGTH_M", "PUBLISHED", "CompareRun", "compare_rows", "goal_checks",
-           "load_compare_run", "run_compare", "write_compare_report"]
+import numpy as np
+
+__all__ = ["COMPARE_LENGTH_M", "PUBLISHED", "CommonArea", "CompareRun", "common_area",
+           "compare_rows", "counted_stations", "goal_checks", "load_compare_run", "run_compare",
+           "write_compare_report"]
 
 COMPARE_LENGTH_M = 30.0
 """Default ``--compare`` flight [m]. The paper's 200 m twice, with its 1280 x 720 camera at
@@ -152,6 +155,8 @@ def compare_rows(paper: CompareRun, adit: CompareRun) -> list[tuple[str, str, st
              ) -> tuple[str, str, str, str]:
         return (label, fn(paper), fn(adit), published)
 
+    common = common_area(paper, adit)
+
     rows = [
         both(lambda c: _f(c.summary.get("distance_m"), 1), PUBLISHED["length"],
              "length flown [m]"),
@@ -183,18 +188,97 @@ def compare_rows(paper: CompareRun, adit: CompareRun) -> list[tuple[str, str, st
              PUBLISHED["tie_majority"], "images with > half their tie points validated [%]"),
         both(lambda c: _classes(c.paper), PUBLISHED["classes"],
              "confidence classes red / yellow / green / blue [%] (Table 2)"),
-        both(lambda c: _f(c.report.get("area_vs_design_pct_median",
-                                       c.report.get("area_error_pct_median"))),
+        both(_stations_cell, "not published",
+             "stations counted (area measured: >= 95 % coverage, no gap > 1 m, flown stretch)"),
+        both(lambda c: _area_cell(c, c.report.get("area_vs_design_pct_median",
+                                                  c.report.get("area_error_pct_median"))),
              PUBLISHED["area"], "area vs the design [%] (median |difference| over stations, "
              "dense; the paper's measure)"),
-        both(lambda c: _f(c.report.get("area_error_pct_median"))
+        both(lambda c: _area_cell(c, c.report.get("area_error_pct_median"))
              if "area_vs_design_pct_median" in c.report else "n/a",
              "n/a (no as-built truth)",
              "area error vs the as-built truth [%] (median |error|, dense; simulation)"),
+        both(lambda c: _common_cell(common, c), "n/a",
+             f"  on the stations both counted ({_common_label(common)}) [%]"),
         both(lambda c: _f(c.report.get("area_error_pct_median_lidar")), "n/a (no LiDAR model)",
              "  LiDAR cross-sections [%]"),
     ]
     return rows
+
+
+def counted_stations(report: Mapping[str, Any]) -> dict[float, float | None]:
+    """The stations a reconstruction counted (measured by the inspection's coverage gate, in
+    the flown stretch, framed whole by a camera: ``counted`` in ``report.json``), station [m]
+    -> its area error against the true as-built section [%] (None: no truth). Empty when the
+    report has no station list (an older report, or none)."""
+    out: dict[float, float | None] = {}
+    for s in report.get("stations") or []:
+        st = _num(s.get("station_m"))
+        if st is not None and s.get("counted"):
+            out[round(st, 3)] = _num(s.get("area_error_pct"))
+    return out
+
+
+@dataclass(frozen=True)
+class CommonArea:
+    """The area error of both methods on the stations both counted, against the as-built
+    truth: ``stations`` [m], ``paper_pct`` / ``adit_pct`` the median |error| there [%] (None
+    where no station is common). ``counted``: how many stations each method counted."""
+
+    stations: tuple[float, ...]
+    paper_pct: float | None
+    adit_pct: float | None
+    counted: Mapping[str, int]
+
+
+def common_area(paper: CompareRun, adit: CompareRun) -> CommonArea:
+    """Median |area error| vs the as-built truth of each method over the stations both counted
+    (the same sections of the same tunnel: a fair comparison where the two flights measured
+    different stretches). Nothing is filled in: a station one method did not count is not in
+    the set."""
+    sp, sa = counted_stations(paper.report), counted_stations(adit.report)
+    common = tuple(sorted(s for s in sp.keys() & sa.keys()
+                          if sp[s] is not None and sa[s] is not None))
+
+    def med(d: Mapping[float, float | None]) -> float | None:
+        if not common:
+            return None
+        return float(np.median([abs(d[s]) for s in common]))  # type: ignore[arg-type]
+    return CommonArea(common, med(sp), med(sa), {"paper": len(sp), "adit": len(sa)})
+
+
+def _stations_cell(c: CompareRun) -> str:
+    if not c.report:
+        return "n/a"
+    n = _num(c.report.get("stations_counted"))
+    st = counted_stations(c.report)
+    if n is None and not st:
+        return "n/a"
+    k = int(n if n is not None else len(st))
+    where = f" ({', '.join(f'{s:g}' for s in st)} m)" if st else ""
+    return f"{k}{where}" if k else "0: no station passed the coverage gate"
+
+
+def _area_cell(c: CompareRun, v: Any) -> str:
+    """An area figure, or why there is none: a run that counted no station measured none."""
+    if _num(v) is None and c.report and _num(c.report.get("stations_counted")) == 0:
+        return "not measured (no station counted)"
+    return _f(v)
+
+
+def _common_label(common: CommonArea) -> str:
+    if not common.stations:
+        return "none"
+    return ", ".join(f"{s:g}" for s in common.stations) + " m"
+
+
+def _common_cell(common: CommonArea, c: CompareRun) -> str:
+    if c.report.get("stations") is None:
+        return "n/a"
+    v = common.paper_pct if c.method == "paper" else common.adit_pct
+    if v is None:
+        return "not measured (no station counted by both)"
+    return f"{v:.2f}"
 
 
 @dataclass(frozen=True)
@@ -221,17 +305,48 @@ def goal_checks(paper: CompareRun, adit: CompareRun) -> list[GoalCheck]:
     out.append(GoalCheck(
         "adit beats paper on centring RMS by >= 5x", None if ratio is None else ratio >= 5.0,
         "n/a" if ratio is None else f"{cp:.3f} / {ca:.3f} m = {ratio:.1f}x"))
-    # against the as-built truth where the report has it (its area_error_pct_* then are the
-    # accuracy, area_vs_design_pct_* the finding), else the older reports' error vs the design
-    truth = "area_vs_design_pct_median" in paper.report and "area_vs_design_pct_median" in \
-        adit.report
-    ap, aa = (_num(paper.report.get("area_error_pct_median")),
-              _num(adit.report.get("area_error_pct_median")))
-    what = "vs the as-built truth" if truth else "vs the design"
-    out.append(GoalCheck(
-        "adit beats paper on area error", None if ap is None or aa is None else aa < ap,
-        "n/a" if ap is None or aa is None else f"{what}: adit {aa:.2f} % vs paper {ap:.2f} %"))
+    out.append(_area_goal(paper, adit))
     return out
+
+
+def _area_goal(paper: CompareRun, adit: CompareRun) -> GoalCheck:
+    """Area error against the as-built truth on the stations both methods counted
+    (:func:`common_area`); not measured (``met`` None) where a method counted no station or
+    none is common: the coverage gate is not loosened and nothing is filled in. Reports
+    without a station list (older ones) compare their medians."""
+    goal = "adit beats paper on area error"
+    if paper.report.get("stations") is None and adit.report.get("stations") is None:
+        # older reports: their medians (against the truth when the report has it, else the
+        # error they called so, against the design)
+        truth = "area_vs_design_pct_median" in paper.report and \
+            "area_vs_design_pct_median" in adit.report
+        ap, aa = (_num(paper.report.get("area_error_pct_median")),
+                  _num(adit.report.get("area_error_pct_median")))
+        what = "vs the as-built truth" if truth else "vs the design"
+        if ap is None or aa is None:
+            return GoalCheck(goal, None, "not measured: " + _why_none(paper, adit))
+        return GoalCheck(goal, aa < ap, f"{what}: adit {aa:.2f} % vs paper {ap:.2f} %")
+    c = common_area(paper, adit)
+    if c.paper_pct is None or c.adit_pct is None:
+        return GoalCheck(goal, None, "not measured: " + _why_none(paper, adit, c))
+    return GoalCheck(
+        goal, c.adit_pct < c.paper_pct,
+        f"vs the as-built truth, median |error| on the {len(c.stations)} station(s) both "
+        f"counted ({_common_label(c)}): adit {c.adit_pct:.2f} % vs paper {c.paper_pct:.2f} %")
+
+
+def _why_none(paper: CompareRun, adit: CompareRun, c: CommonArea | None = None) -> str:
+    parts = []
+    for run in (paper, adit):
+        if not run.report:
+            parts.append(f"the {run.method} run has no reconstruction report")
+        elif _num(run.report.get("stations_counted")) == 0 or (
+                c is not None and c.counted.get(run.method) == 0):
+            parts.append(f"the {run.method} run counted no station (none passed the coverage "
+                         "gate: >= 95 % of the perimeter, no gap > 1 m, in the flown stretch)")
+    if not parts and c is not None:
+        parts.append("no station was counted by both runs with an as-built truth")
+    return "; ".join(parts) or "no area error in the reports"
 
 
 def _md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
@@ -257,7 +372,7 @@ def write_compare_report(out_dir: Path, paper: CompareRun, adit: CompareRun,
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = compare_rows(paper, adit)
     goals = goal_checks(paper, adit)
-    verdict = {True: "met", False: "NOT met", None: "not measurable"}
+    verdict = {True: "met", False: "NOT met", None: "not measured"}
     goal_rows = [(g.goal, verdict[g.met], g.detail) for g in goals]
     links = [(c.method, c.report_html or "(no report: the reconstruction failed)", c.run_dir)
              for c in (paper, adit)]
@@ -360,9 +475,14 @@ def run_compare(out_dir: Path, length_m: float, timeout_s: float, adit: Runner) 
         "2's classes are by GSD, and the simulated 1280 x 720 camera a few metres from the "
         "lining resolves ~1 cm, so nearly every point is 'blue' (the paper's GoPro model was "
         "mostly 'yellow', 4.5 cm).",
-        "Centring against the simulator's true section centre (evaluation only); area error "
-        "against the 70.72 m² design, which the as-built lining deviates from by a few cm "
-        "(see the README), so both methods' area errors include that real deviation.",
+        "Centring against the simulator's true section centre (evaluation only). Area: "
+        "against the 70.72 m² design (the paper's measure; the as-built lining deviates from "
+        "it by a few cm, so this includes that real deviation) and, the accuracy, against the "
+        "simulator's true as-built section at each station. A station counts only where the "
+        "inspection measured it (>= 95 % of the perimeter covered, no gap > 1 m, in the "
+        "flown stretch, framed whole by a camera; gaps are never filled with the design); the "
+        "goal compares the two methods on the stations both counted, and says 'not measured' "
+        "where a method counted none.",
     ]
     files = write_compare_report(out_dir, runs["paper"], runs["adit"], notes, timings)
     print()

@@ -12,6 +12,7 @@ from services.tools.demo_compare import (
     COMPARE_LENGTH_M,
     PUBLISHED,
     CompareRun,
+    common_area,
     compare_rows,
     goal_checks,
     run_compare,
@@ -95,6 +96,59 @@ def test_the_goals_are_checked_on_the_two_runs() -> None:
                  "adit beats paper on area error": False}
     none = {c.goal: c.met for c in goal_checks(CompareRun("paper"), CompareRun("adit"))}
     assert set(none.values()) == {None}
+
+
+def _station(m: float, counted: bool, err: float | None) -> dict:
+    return {"station_m": m, "measured": counted, "counted": counted, "area_error_pct": err,
+            "area_m2": 70.0 if counted else None}
+
+
+def _report(stations: list[dict]) -> dict:
+    n = sum(1 for s in stations if s["counted"])
+    errs = sorted(abs(s["area_error_pct"]) for s in stations if s["counted"])
+    return {"stations": stations, "stations_counted": n,
+            "area_vs_design_pct_median": 0.9 if n else None,
+            "area_error_pct_median": errs[len(errs) // 2] if errs else None}
+
+
+def test_the_area_goal_compares_the_stations_both_methods_counted() -> None:
+    # paper counted 15-30 m, adit 20-35 m (35 m beyond the paper's flown stretch): the goal
+    # is on 20, 25, 30 m only; the medians by hand: paper |-0.3, 0.5, 0.4| -> 0.4, adit 0.2
+    paper = CompareRun("paper", report=_report([
+        _station(15, True, 0.1), _station(20, True, -0.3), _station(25, True, 0.5),
+        _station(30, True, 0.4), _station(35, False, None)]))
+    adit = CompareRun("adit", report=_report([
+        _station(15, False, None), _station(20, True, 0.1), _station(25, True, -0.2),
+        _station(30, True, 0.3), _station(35, True, 2.0)]))
+    c = common_area(paper, adit)
+    assert c.stations == (20.0, 25.0, 30.0) and c.counted == {"paper": 4, "adit": 4}
+    assert c.paper_pct == 0.4 and abs(c.adit_pct - 0.2) < 1e-12
+    g = {x.goal: x for x in goal_checks(paper, adit)}["adit beats paper on area error"]
+    assert g.met is True and "20, 25, 30 m" in g.detail and "0.20 %" in g.detail
+    rows = {r[0]: r[1:] for r in compare_rows(paper, adit)}
+    assert rows["  on the stations both counted (20, 25, 30 m) [%]"][:2] == ("0.40", "0.20")
+    key = "stations counted (area measured: >= 95 % coverage, no gap > 1 m, flown stretch)"
+    assert rows[key][:2] == ("4 (15, 20, 25, 30 m)", "4 (20, 25, 30, 35 m)")
+
+
+def test_a_method_that_counted_no_station_is_not_measured_not_passed() -> None:
+    paper = CompareRun("paper", report=_report([_station(15, True, 0.3),
+                                                _station(20, True, 0.4)]))
+    adit = CompareRun("adit", report=_report([_station(15, False, None),
+                                              _station(20, False, None)]))
+    g = {x.goal: x for x in goal_checks(paper, adit)}["adit beats paper on area error"]
+    assert g.met is None and g.detail.startswith("not measured")
+    assert "adit run counted no station" in g.detail
+    rows = {r[0]: r[1:] for r in compare_rows(paper, adit)}
+    key = "stations counted (area measured: >= 95 % coverage, no gap > 1 m, flown stretch)"
+    assert rows[key][1] == "0: no station passed the coverage gate"
+    truth = "area error vs the as-built truth [%] (median |error|, dense; simulation)"
+    assert rows[truth][:2] == ("0.40", "not measured (no station counted)")
+    assert rows["  on the stations both counted (none) [%]"][1].startswith("not measured")
+    # no common station although each counted some: not measured either
+    adit2 = CompareRun("adit", report=_report([_station(25, True, 0.1)]))
+    g2 = {x.goal: x for x in goal_checks(paper, adit2)}["adit beats paper on area error"]
+    assert g2.met is None and "no station was counted by both" in g2.detail
 
 
 def test_a_missing_run_reads_na_everywhere() -> None:
