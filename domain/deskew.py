@@ -77,31 +77,70 @@ def deskew_points(xyz_s_m: ArrayLike, dt_s: ArrayLike, motion: SweepMotion,
     sensor on ``mount`` (default: at the body origin) of a body moving as ``motion``. Returns
     ``(N, 3)`` float64; NaN rows (no-returns) stay NaN."""
     p = np.asarray(xyz_s_m, dtype=np.float64).reshape(-1, 3)
-    dt = np.asarray(dt_s, dtype=np.float64).reshape(-1)
-    if len(dt) != len(p):
-        raise ValueError(f"{len(dt)} point times for {len(p)} points")
+    out = np.empty_like(p)
+    _deskew_into(p, np.asarray(dt_s, dtype=np.float64).reshape(-1), motion, mount, out)
+    return out
+
+
+def _deskew_into(p: NDArray, dt: NDArray[np.float64], motion: SweepMotion,
+                 mount: SensorMount | None, out: NDArray) -> None:
+    """:func:`deskew_points` of ``p (N, >=3)`` (float32 or float64) into ``out[:, :3]``.
+
+    ``p_ref = Exp(w_s dt) (p + c) - c + v_s dt = R(dt) p + b(dt)`` with the Rodrigues matrix
+    ``R(dt)`` and ``b(dt) = R(dt) c - c + v_s dt``: 9 + 3 coefficients per point time. A
+    spinning LiDAR's scan is rows of one sweep's column times (the per-point times repeat every
+    ``period`` points, :func:`_period`), so the coefficients are computed once per column and
+    broadcast over the rows; each output component is then three multiply-adds per point, in
+    place in two reused buffers (no per-point cos / sin, no (N, 3) temporaries: 131k points,
+    ~4x faster than per-point Rodrigues on component arrays)."""
+    n = len(p)
+    if len(dt) != n:
+        raise ValueError(f"{len(dt)} point times for {n} points")
     mount = mount if mount is not None else SensorMount()
     r_bs = quat_to_matrix(mount.q_bs)
     r_wb = quat_to_matrix(motion.q_wb)
     w_s = r_bs.T @ np.asarray(motion.omega_b_radps, dtype=np.float64)
     v_s = r_bs.T @ (r_wb.T @ np.asarray(motion.vel_w_mps, dtype=np.float64))
     c = r_bs.T @ np.asarray(mount.t_bs_m, dtype=np.float64)
-    # component arrays: ~4x faster than np.cross / np.outer on (N, 3) (131k points: a few ms)
-    x0, x1, x2 = p[:, 0] + c[0], p[:, 1] + c[1], p[:, 2] + c[2]
+    period = _period(dt)
+    shape = (n,) if period is None else (n // period, period)
+    t = dt if period is None else dt[:period]
     rate = float(np.linalg.norm(w_s))
-    if rate > 1e-12:  # Rodrigues: rotate x about k by rate * dt
-        k0, k1, k2 = w_s / rate
-        th = rate * dt
+    if rate > 1e-12:  # Rodrigues: R = cos I + sin [k]x + (1 - cos) k k^T, k = w_s / rate
+        k = w_s / rate
+        th = rate * t
         cos, sin = np.cos(th), np.sin(th)
-        kx1c = (k0 * x0 + k1 * x1 + k2 * x2) * (1.0 - cos)
-        x0, x1, x2 = (x0 * cos + (k1 * x2 - k2 * x1) * sin + k0 * kx1c,
-                      x1 * cos + (k2 * x0 - k0 * x2) * sin + k1 * kx1c,
-                      x2 * cos + (k0 * x1 - k1 * x0) * sin + k2 * kx1c)
-    out = np.empty_like(p)
-    out[:, 0] = x0 - c[0] + dt * v_s[0]
-    out[:, 1] = x1 - c[1] + dt * v_s[1]
-    out[:, 2] = x2 - c[2] + dt * v_s[2]
-    return out
+        skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+        rot = (cos[:, None, None] * np.eye(3) + sin[:, None, None] * skew
+               + (1.0 - cos)[:, None, None] * np.outer(k, k))  # (m, 3, 3)
+    else:
+        rot = np.broadcast_to(np.eye(3), (len(t), 3, 3))
+    b = rot @ c - c + t[:, None] * v_s  # (m, 3)
+    cols = [p[:, j].reshape(shape) for j in range(3)]
+    acc = np.empty(shape)
+    tmp = np.empty(shape)
+    for i in range(3):
+        np.multiply(cols[0], rot[:, i, 0], out=acc)
+        acc += np.multiply(cols[1], rot[:, i, 1], out=tmp)
+        acc += np.multiply(cols[2], rot[:, i, 2], out=tmp)
+        np.add(acc, b[:, i], out=out[:, i].reshape(shape))
+
+
+def _period(dt: NDArray[np.float64]) -> int | None:
+    """The smallest ``p`` with ``dt`` made of identical rows of ``p`` times, if ``dt`` has
+    enough points to be worth it and there is one (two passes over ``dt``), else None."""
+    n = len(dt)
+    if n < 4096:
+        return None
+    repeats = np.flatnonzero(dt[1:] == dt[0])
+    if not len(repeats):
+        return None
+    p = int(repeats[0]) + 1
+    if n % p or p > n // 2:
+        return None
+    if not np.array_equal(dt.reshape(-1, p), np.broadcast_to(dt[:p], (n // p, p))):
+        return None
+    return p
 
 
 def deskew_xyzi(xyzi: NDArray[np.float32], t_offset_ns: ArrayLike, motion: SweepMotion,
@@ -112,6 +151,6 @@ def deskew_xyzi(xyzi: NDArray[np.float32], t_offset_ns: ArrayLike, motion: Sweep
     intensity and NaN rows are kept. Returns a new ``(N, 4)`` float32 array."""
     dt = (np.asarray(t_offset_ns).astype(np.int64) - int(ref_offset_ns)) * 1e-9
     out = np.empty_like(xyzi, dtype=np.float32)
-    out[:, :3] = deskew_points(xyzi[:, :3], dt, motion, mount)
+    _deskew_into(xyzi, dt, motion, mount, out)
     out[:, 3] = xyzi[:, 3]
     return out

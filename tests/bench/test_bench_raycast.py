@@ -105,6 +105,8 @@ def test_deskew_of_a_full_sweep() -> None:
         times.append(time.thread_time() - c0)
     med, p99 = np.median(times[5:]) * 1e3, np.percentile(times[5:], 99) * 1e3
     print(f"\n  deskew 131072 points: CPU median {med:.2f} ms, p99 {p99:.2f} ms")
-    # measured ~18-24 ms of CPU here under a load of ~20 on 2 cores (a few ms on an idle core):
-    # it adds to the navigator's 5 ms budget on a full 131k sweep (the mission flies 64 x 512)
+    # measured ~18-24 ms of CPU here under a load of ~20 on 2 cores with per-point cos / sin;
+    # ~4 ms (load ~11) with the per-column rotations of domain.deskew (the same float32
+    # output): it adds to the navigator's 5 ms budget on a full 131k sweep (the mission flies
+    # 64 x 512)
     assert med < 30.0
