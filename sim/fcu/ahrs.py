@@ -17,10 +17,22 @@ of the SITL, in two pieces:
   knows it (the SITL passes the derivative of its velocity estimate, which the NUC's vision
   aiding corrects: a velocity-aided AHRS, as ArduPilot's DCM aids with GNSS velocity), else 0.
   Without it a multirotor's accelerometer, which in forward acceleration mostly feels the
-  thrust along body z, pulls the estimate toward level. Gravity and ``v`` are both along z
-  when level, so ``w_mes`` has no z component: **the z gyro bias is not observable and the
-  yaw drifts** at about ``b_gz`` (no magnetometer underground: steel and rebar make it
-  useless). The yaw is the FCU's own; the NUC has to observe heading itself.
+  thrust along body z, pulls the estimate toward level.
+
+  A velocity's derivative must be low-passed, so it lags the accelerometer. Set against the
+  instantaneous ``f_b`` the lag is a direction error wherever the acceleration changes: in
+  MAVSDK's offboard_attitude (30 deg rolls one way, then the other) the estimate was 5 deg off
+  after each reversal. So with ``a_w`` the caller may also give ``f_w``, the specific force
+  rotated into the world by this estimate and low-passed by the *same* filter (ArduPilot's DCM
+  likewise sets the GPS velocity change against the sum of ``R f_b`` over the same interval):
+  then ``v = R_hat^T f_w / |f_w|``, both sides lag alike and their difference is the tilt
+  error alone. On the ground (the land detector's) ``a_w = 0``: see
+  :meth:`FcuImuModel.observe_velocity`.
+
+  Gravity and ``v`` are both along z when level, so ``w_mes`` has no z component: **the z
+  gyro bias is not observable and the yaw drifts** at about ``b_gz`` (no magnetometer
+  underground: steel and rebar make it useless). The yaw is the FCU's own; the NUC has to
+  observe heading itself.
 * :class:`FcuImuModel` (simulator side): the FCU's IMU from the truth (the model of
   :class:`sim.sensors.imu.Imu` with the :class:`FcuImuErrors` datasheet figures, plus motor
   vibration while the motors run) feeding an :class:`Ahrs`. ``errors.enabled = False``
@@ -40,7 +52,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from domain.constants import GRAVITY_MPS2
-from messages.rotation import quat_from_euler, quat_to_euler
+from messages.rotation import quat_from_euler, quat_to_euler, quat_to_matrix
 from sim.sensors.imu import ImuConfig
 
 
@@ -109,9 +121,12 @@ class Ahrs:
         gyro_b_radps: np.ndarray,
         accel_b_mps2: np.ndarray,
         acc_w_mps2: np.ndarray | None = None,
+        force_w_mps2: np.ndarray | None = None,
     ) -> np.ndarray:
         """One IMU sample at ``t_ns`` [ns]: gyro [rad/s, FLU], specific force [m/s^2, FLU] and
-        optionally the linear acceleration [m/s^2, world]. Returns ``q_wb`` (x, y, z, w)."""
+        optionally the linear acceleration [m/s^2, world] and, with it, the specific force in
+        the world filtered alike (``f_w``, see the module doc; None: ``f_b`` itself is the
+        measured direction). Returns ``q_wb`` (x, y, z, w)."""
         gyro = np.asarray(gyro_b_radps, dtype=float)
         f_b = np.asarray(accel_b_mps2, dtype=float)
         if not (np.all(np.isfinite(gyro)) and np.all(np.isfinite(f_b))):
@@ -140,6 +155,16 @@ class Ahrs:
         nf = math.sqrt(fx * fx + fy * fy + fz * fz)
         nu = math.sqrt(ux * ux + uy * uy + uz * uz)
         qx, qy, qz, qw = (float(v) for v in self.q_wb)
+        if acc_w_mps2 is not None and force_w_mps2 is not None:
+            # the measured direction is f_w brought into the body by this estimate (R^T f_w)
+            gx, gy, gz = (float(force_w_mps2[0]), float(force_w_mps2[1]),
+                          float(force_w_mps2[2]))
+            tx, ty, tz = 2.0 * (-qy * gz + qz * gy), 2.0 * (-qz * gx + qx * gz), \
+                2.0 * (-qx * gy + qy * gx)
+            fx = gx + qw * tx + (-qy * tz + qz * ty)
+            fy = gy + qw * ty + (-qz * tx + qx * tz)
+            fz = gz + qw * tz + (-qx * ty + qy * tx)
+            nf = math.sqrt(fx * fx + fy * fy + fz * fz)
         if nf > 1e-3 and nu > 1e-3 and abs(nf - nu) <= p.accel_gate_mps2:
             vx, vy, vz = fx / nf, fy / nf, fz / nf
             ux, uy, uz = ux / nu, uy / nu, uz / nu
@@ -259,7 +284,8 @@ class FcuImuModel:
     rate_hz: float = 250.0
     accel_lpf_tau_s: float = 0.1
     """Low-pass time constant of the linear acceleration the estimator is aided with (the
-    derivative of the FCU's velocity estimate, :meth:`observe_velocity`) [s]."""
+    derivative of the FCU's velocity estimate, :meth:`observe_velocity`) and of the specific
+    force in the world it is set against (the same filter: :class:`Ahrs`'s ``f_w``) [s]."""
 
     def __post_init__(self) -> None:
         rng = np.random.default_rng(self.errors.seed)
@@ -277,14 +303,32 @@ class FcuImuModel:
         self._t_ns: int | None = None
         self._vel: tuple[int, np.ndarray] | None = None
         self._acc_w = np.zeros(3)
+        self._force_w = np.array([0.0, 0.0, GRAVITY_MPS2])
+        self._f_w_last: np.ndarray | None = None  # R_hat f_b of the last sample [m/s^2, world]
         self._acc_valid = False
+        self._on_ground = False
 
-    def observe_velocity(self, t_ns: int, vel_w_mps: np.ndarray | None) -> None:
+    def observe_velocity(self, t_ns: int, vel_w_mps: np.ndarray | None,
+                         on_ground: bool = False) -> None:
         """The FCU's velocity estimate [m/s, world] after a tick (None: its local position is
-        not valid). Its derivative, low-passed, is the linear acceleration the next samples'
+        not valid) and whether its land detector has the vehicle on the ground.
+
+        On the ground the vehicle does not accelerate: the next samples are aided with
+        ``a_w = 0``, the accelerometer alone levels the estimate (to its bias over g). The
+        velocity is not used there: the NUC's estimate it follows is propagated with this very
+        attitude, so its derivative carries the tilt error back, and nothing but the NUC's
+        corrections tells the two apart. With the vehicle still, those are weak: on the pad
+        before take-off a 30 m flight's FCU tilt error swung between -1.2 and +2.4 deg with a
+        3-4 s period, the NUC's estimate 0.3 m and 0.4 m/s off with it.
+
+        In the air its derivative, low-passed, is the linear acceleration the next samples'
         attitude estimate is aided with: the NUC's vision corrects that velocity, so a tilt
-        error shows in it. Unknown (no aiding) while there is none."""
-        if vel_w_mps is None:
+        error shows in it. The last sample's specific force, rotated into the world by the
+        estimate, goes through the same filter (:class:`Ahrs`'s ``f_w``): the velocity was
+        propagated with it, so the two agree but for the aiding's corrections. Unknown (no
+        aiding) while there is none."""
+        self._on_ground = on_ground
+        if on_ground or vel_w_mps is None or self._f_w_last is None:
             self._vel, self._acc_valid = None, False
             return
         v = np.asarray(vel_w_mps, dtype=float).copy()
@@ -292,9 +336,12 @@ class FcuImuModel:
             dt = (t_ns - self._vel[0]) * 1e-9
             k = min(dt / self.accel_lpf_tau_s, 1.0)
             self._acc_w = self._acc_w + k * ((v - self._vel[1]) / dt - self._acc_w)
+            self._force_w = self._force_w + k * (self._f_w_last - self._force_w)
             self._acc_valid = True
         elif self._vel is None:
-            self._acc_w = np.zeros(3)
+            # start both filters on one consistent pair: no error to begin with
+            self._force_w = self._f_w_last.copy()
+            self._acc_w = self._force_w - np.array([0.0, 0.0, GRAVITY_MPS2])
         self._vel = (t_ns, v)
 
     def _draws(self) -> np.ndarray:
@@ -346,5 +393,11 @@ class FcuImuModel:
             return FcuAttitude(q_true.copy(), gyro.copy(), acc.copy(), bias_g)
         if self.filter is None:
             self.filter = Ahrs(self.ahrs, quat_to_euler(q_true)[2] + self.initial_yaw_error_rad)
-        q = self.filter.update(t_ns, gyro, acc, self._acc_w if self._acc_valid else None)
+        if self._acc_valid:
+            q = self.filter.update(t_ns, gyro, acc, self._acc_w, self._force_w)
+        elif self._on_ground:
+            q = self.filter.update(t_ns, gyro, acc, np.zeros(3))
+        else:
+            q = self.filter.update(t_ns, gyro, acc)
+        self._f_w_last = quat_to_matrix(q) @ acc
         return FcuAttitude(q, self.filter.rate_b(gyro), acc, bias_g)

@@ -253,7 +253,8 @@ class Sitl:
         thrust = None if self.last_control is None else self.last_control.thrust_norm
         out = self.core.update(self.t_ns, sensors, thrust)
         self.imu.observe_velocity(self.t_ns, self.core.estimator.vel_w
-                                  if self.core.local_position_valid(self.t_ns) else None)
+                                  if self.core.local_position_valid(self.t_ns) else None,
+                                  on_ground=self.core.landed)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)
         if self.core.armed and not self._was_armed:

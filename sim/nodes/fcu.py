@@ -148,7 +148,8 @@ class FcuLoop:
                                                                  np.array(truth.vel_w_mps)))
         out += self.core.update(t, sensors, self._thrust)
         self.imu.observe_velocity(t, self.core.estimator.vel_w
-                                  if self.core.local_position_valid(t) else None)
+                                  if self.core.local_position_valid(t) else None,
+                                  on_ground=self.core.landed)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)
         if self.core.armed and not self._was_armed:

@@ -118,3 +118,81 @@ def test_imu_model_errors_on_and_ideal() -> None:
             assert abs(yaw_err[-1]) > math.radians(0.1)
         else:
             assert max(tilt) < 1e-9 and max(abs(e) for e in yaw_err) < 1e-9
+
+
+def _ramp_on_the_pad(on_ground: bool) -> float:
+    """A level vehicle at rest, the velocity estimate it is aided with ramping at 0.3 m/s^2
+    sideways (the NUC's estimate drifting: it is propagated with this very attitude): the
+    largest tilt error over the last 10 s of 20 [rad]."""
+    m = FcuImuModel(FcuImuErrors(seed=3))
+    f = np.array([0.0, 0.0, GRAVITY_MPS2])
+    tilt = []
+    for k in range(250 * 20):
+        a = m.sample(k * DT_NS, np.array([0.0, 0.0, 0.0, 1.0]), np.zeros(3), f)
+        m.observe_velocity(k * DT_NS, np.array([0.0, 0.3 * k * DT_NS * 1e-9, 0.0]), on_ground)
+        r, p, _ = quat_to_euler(a.q_wb)
+        tilt.append(math.hypot(r, p))
+    return max(tilt[250 * 10:])
+
+
+def test_on_the_ground_the_accelerometer_alone_levels_the_estimate() -> None:
+    """In the air the aiding's acceleration tilts the estimate (0.3 / g = 1.75 deg); on the
+    ground the vehicle does not accelerate: the estimate stays within the accelerometer bias
+    over g of the truth, whatever the velocity estimate does."""
+    assert _ramp_on_the_pad(False) > math.radians(1.2)
+    m = FcuImuModel(FcuImuErrors(seed=3))
+    bound = float(np.linalg.norm(m.accel_bias[:2])) / GRAVITY_MPS2 + math.radians(0.1)
+    assert _ramp_on_the_pad(True) < bound
+
+
+def test_aided_through_roll_reversals_on_the_sitl() -> None:
+    """MAVSDK's offboard_attitude in lockstep (x500 class, GNSS-aided, errors on): 0.7 thrust
+    up, roll +30 deg, roll -30 deg at 0.6 thrust, 2 s each. The velocity's derivative lags
+    the accelerometer; set against the raw accelerometer the lag was a 5.2 deg tilt error
+    after the reversal (truth -34.9 deg). Against the accelerometer filtered alike it is the
+    tilt error alone: < 2.5 deg (0.6-1.7 deg over seeds 1, 2, 3, 11)."""
+    from pymavlink.dialects.v20 import common as mav
+
+    from domain import frames
+    from messages.rotation import quat_conj, quat_mul
+    from sim import airframe as af
+    from sim.fcu.control import ControlParams
+    from sim.fcu.gnss import GnssParams
+    from sim.fcu.mavlink_server import FcuConfig, Px4Mode
+    from sim.fcu.sitl import Sitl, SitlConfig
+
+    frame = af.AirframeParams(mass_kg=2.0, arm_m=0.25, inertia_kgm2=(0.022, 0.022, 0.040),
+                              k_thrust=9.4e-8, rpm_min=950.0, rpm_max=9550.0)
+    sitl = Sitl(SitlConfig(airframe=frame, physics_hz=250.0, network=False,
+                           fcu=FcuConfig(control=ControlParams(airframe=frame)),
+                           gnss=GnssParams(seed=7), imu_errors=FcuImuErrors(seed=11)))
+    err, roll = [], []
+
+    def on_control(s: Sitl) -> None:
+        if s.core.mode is Px4Mode.OFFBOARD and s.attitude is not None:
+            q = s.physics.state.q_wb
+            r, p, _ = quat_to_euler(quat_mul(quat_conj(q), s.attitude.q_wb))
+            err.append(math.hypot(r, p))
+            roll.append(quat_to_euler(q)[0])
+
+    sitl.on_control = on_control
+    sender = mav.MAVLink(None, srcSystem=245, srcComponent=190)
+
+    def send(msg: mav.MAVLink_message) -> list:
+        return sitl.handle(mav.MAVLink(None).parse_buffer(msg.pack(sender))[0])
+
+    def attitude(roll_deg: float, thrust: float) -> None:
+        q = frames.quat_wb_to_ned_frd(quat_from_euler(math.radians(roll_deg), 0.0, 0.0))
+        send(mav.MAVLink_set_attitude_target_message(0, 1, 1, 7, [q[3], q[0], q[1], q[2]],
+                                                     0, 0, 0, thrust))
+
+    sitl.run_for(5.0)  # a GNSS fix
+    send(mav.MAVLink_command_long_message(1, 1, 400, 0, 1, *[math.nan] * 6))  # arm
+    attitude(0.0, 0.0)
+    send(mav.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, *[math.nan] * 5))  # offboard
+    for roll_deg, thrust in ((0.0, 0.7), (30.0, 0.6), (-30.0, 0.6), (0.0, 0.6)):
+        for _ in range(40):
+            attitude(roll_deg, thrust)
+            sitl.run_for(0.05)
+    assert math.degrees(max(roll)) > 28.0 and math.degrees(min(roll)) < -28.0  # it rolled
+    assert max(err) < math.radians(2.5)
