@@ -526,6 +526,25 @@ class LocalisationCore:
         return (float(np.linalg.norm(a)) < cfg.imu_max_accel_mps2
                 and float(np.linalg.norm(w)) < cfg.imu_max_gyro_radps)
 
+    def _open_velocity_over_bound(self, imu: ImuSample) -> None:
+        """A finite sample over ``imu_max_accel_mps2`` is not fused, but the vehicle did
+        accelerate that hard over its interval (a touchdown on a stiff floor: 18 g for one 4 ms
+        tick in a 30 m flight, where an IMU of 16 g range clips): the velocity is unknown by at
+        least ``bound * dt`` [m/s] per axis, and its covariance says so. Held at the last
+        sample's velocity with the covariance unchanged, that flight's estimate went on
+        descending at the touchdown speed (0.7 m/s) and ended 0.28 m below the floor before
+        the ranges pulled it back."""
+        a = np.asarray(imu.accel_b_mps2, dtype=np.float64)
+        t0 = self._time.t_ns
+        if not (self.initialised and t0 is not None and np.isfinite(a).all()
+                and float(np.abs(a).max()) <= 1e6 and imu.t_ns > t0):
+            return  # not a measurement at all
+        if float(np.linalg.norm(a)) < self.config.imu_max_accel_mps2:
+            return  # rejected for its gyro or its attitude, not for an acceleration
+        dt = min((imu.t_ns - t0) * 1e-9, self.config.max_imu_gap_s)
+        dv = self.config.imu_max_accel_mps2 * dt
+        self.kf.P[_V, _V] += np.eye(3) * dv * dv
+
     def _step(self, event: LocalisationEvent) -> LocalisationOutput:
         S = LocalisationStatus
         verdicts: tuple[RangeVerdict, ...] = ()
@@ -533,6 +552,7 @@ class LocalisationCore:
         if isinstance(event, ImuEvent):
             if not self._imu_plausible(event.imu, event.q_wb):
                 self.stats.imu_implausible += 1
+                self._open_velocity_over_bound(event.imu)
                 return self._output(S.REJECTED if self.initialised else S.NOT_INITIALISED)
             if not self._predict(event.imu, event.q_wb):
                 return self._output(S.DROPPED if self.initialised else S.NOT_INITIALISED)

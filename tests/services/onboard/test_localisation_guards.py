@@ -64,6 +64,23 @@ def test_an_implausible_imu_sample_is_rejected_and_counted(accel, gyro) -> None:
     assert np.linalg.norm(out.state.pos_w_m - np.array([2.0, 0.0, 1.0])) < 0.01
 
 
+def test_an_acceleration_over_the_bound_opens_the_velocity() -> None:
+    """A touchdown on a stiff floor: one 4 ms sample over the 16 g bound is rejected, but the
+    vehicle did stop in it: the velocity covariance opens by at least (16 g x 4 ms)^2 per axis
+    (a NaN sample, no measurement at all, opens nothing)."""
+    core = started()
+    before = np.diag(core.state().vel_cov_w_m2ps2).copy()
+    out = core.step(hover(26 * DT, (0.0, 0.0, math.nan)))
+    assert out.status is S.REJECTED
+    np.testing.assert_array_equal(np.diag(core.state().vel_cov_w_m2ps2), before)
+    out = core.step(hover(26 * DT, (0.0, 0.0, 18.5 * GRAVITY_MPS2)))
+    assert out.status is S.REJECTED and core.stats.imu_implausible == 2
+    dv = 16.0 * GRAVITY_MPS2 * DT * 1e-9
+    opened = np.diag(core.state().vel_cov_w_m2ps2) - before
+    assert np.all(opened >= dv * dv * (1.0 - 1e-9))
+    assert core.t_ns == 25 * DT  # the filter did not move
+
+
 def test_a_plausible_hard_manoeuvre_is_fused() -> None:
     core = started()
     out = core.step(hover(26 * DT, (0.0, 0.0, 15.0 * GRAVITY_MPS2), (0.0, 0.0, 34.0)))
