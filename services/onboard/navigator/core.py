@@ -495,6 +495,67 @@ class _Scratch:
         return a[:n]
 
 
+def _angle_bins_exact(y: NDArray, z: NDArray, n_bins: int,
+                      out: NDArray[np.int64] | None = None) -> NDArray[np.int64]:
+    """The angle bin ``(K,)`` in ``[0, n_bins)`` of each ``(y, z)``: ``atan2(z, y) + pi`` in
+    bins of ``2 pi / n_bins``, computed in the dtype of ``y`` (the reference)."""
+    f = y.dtype.type
+    theta = np.arctan2(z, y)
+    theta += f(np.pi)
+    theta *= f(n_bins / (2 * np.pi))
+    idx = np.empty(len(y), np.int64) if out is None else out
+    np.copyto(idx, theta, casting="unsafe")
+    np.minimum(idx, n_bins - 1, out=idx)
+    return idx
+
+
+ATAN_MAX_ERR_RAD = 1.6e-3
+"""Bound of the error of :func:`_angle_bins`' arctangent: ``pi/4 r - r (r - 1)(0.2447 +
+0.0663 r)`` on ``[0, 1]`` (Rajan et al., IEEE SPM 2006: 0.0015 rad; 1.509e-3 measured on 2e6
+random float32 directions)."""
+
+
+def _angle_bins(y: NDArray, z: NDArray, n_bins: int, s: _Scratch) -> NDArray[np.int64]:
+    """:func:`_angle_bins_exact`, the same bins, ~2x faster (np.arctan2 was a third of a
+    131k-point step): a polynomial arctangent (:data:`ATAN_MAX_ERR_RAD`) places every point;
+    those within twice its error of a bin edge (a few %, and any NaN) are placed again by
+    :func:`_angle_bins_exact`, so no point can land in another bin than the reference's."""
+    f = y.dtype.type
+    nk = len(y)
+    ay = np.abs(y, out=s.get("ab_ay", nk, f))
+    az = np.abs(z, out=s.get("ab_az", nk, f))
+    r = np.minimum(ay, az, out=s.get("ab_r", nk, f))
+    mx = np.maximum(ay, az, out=s.get("ab_mx", nk, f))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r /= mx  # in [0, 1]; NaN for (0, 0)
+    t = np.multiply(r, f(0.0663), out=mx)
+    t += f(0.2447)
+    a = np.subtract(r, f(1.0), out=s.get("ab_a", nk, f))
+    t *= a
+    t *= r
+    np.multiply(r, f(np.pi / 4), out=a)
+    a -= t  # atan(min / max) in [0, pi/4]
+    m = s.get("ab_m", nk, np.bool_)
+    np.subtract(f(np.pi / 2), a, out=a, where=np.greater(az, ay, out=m))
+    np.subtract(f(np.pi), a, out=a, where=np.less(y, 0, out=m))
+    np.negative(a, out=a, where=np.less(z, 0, out=m))  # atan2(z, y) in [-pi, pi]
+    a += f(np.pi)
+    a *= f(n_bins / (2 * np.pi))
+    fl = np.floor(a, out=r)
+    a -= fl  # fraction of the bin
+    margin = f(2.0 * ATAN_MAX_ERR_RAD * n_bins / (2 * np.pi))
+    near = np.less(a, margin, out=m)
+    near |= np.greater(a, f(1.0) - margin, out=s.get("ab_m2", nk, np.bool_))
+    near |= np.isnan(a, out=s.get("ab_m2", nk, np.bool_))
+    idx = s.get("aidx", nk, np.int64)
+    with np.errstate(invalid="ignore"):
+        np.copyto(idx, fl, casting="unsafe")
+    e = np.flatnonzero(near)
+    if len(e):
+        idx[e] = _angle_bins_exact(y[e], z[e], n_bins)
+    return idx
+
+
 def _polygon_centroids(
     y: NDArray,
     z: NDArray,
@@ -513,12 +574,7 @@ def _polygon_centroids(
     every ``centroid_stride``-th point only (coverage and counts still use all)."""
     s = scratch or _Scratch()
     nk = len(y)
-    theta = np.arctan2(z, y, out=s.get("theta", nk, y.dtype.type))
-    theta += y.dtype.type(np.pi)
-    theta *= y.dtype.type(n_bins / (2 * np.pi))
-    idx = s.get("aidx", nk, np.int64)
-    np.copyto(idx, theta, casting="unsafe")
-    np.minimum(idx, n_bins - 1, out=idx)
+    idx = _angle_bins(y, z, n_bins, s)
     tmp = np.multiply(slab, n_bins, out=s.get("aidx2", nk, np.int64))
     idx += tmp
     m = n_slabs * n_bins

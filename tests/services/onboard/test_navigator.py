@@ -568,3 +568,29 @@ def test_axis_offset_needs_enough_slabs():
     y[5:9] = 0.3
     left, up, *_ = axis_offset(replace(sc, poly_y_m=y, poly_z_m=-y), NavigatorParams())
     assert (left, up) == pytest.approx((-0.3, 0.3))
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_fast_angle_bins_are_the_reference_bins(dtype):
+    """The polynomial arctangent with its re-check near bin edges gives every point the bin
+    np.arctan2 gives: random directions, directions on and a hair off every edge and axis, at
+    tiny to huge ranges, zeros, signed zeros, denormals and infinities."""
+    from services.onboard.navigator.core import _angle_bins, _angle_bins_exact, _Scratch
+
+    rng = np.random.default_rng(3)
+    th = np.arange(73) * (2 * np.pi / 72) - np.pi
+    th = np.concatenate([th + d for d in (0.0, 1e-7, -1e-7, 1e-5, -1e-5, 2e-3, -2e-3)])
+    ys, zs = [rng.normal(size=200_000)], [rng.normal(size=200_000)]
+    for r in (1e-30, 1e-3, 1.0, 7.3, 1e6):
+        ys.append(r * np.cos(th))
+        zs.append(r * np.sin(th))
+    special = np.array([0.0, -0.0, 1.0, -1.0, 1e-45, -1e-45, np.inf, -np.inf])
+    gy, gz = np.meshgrid(special, special)
+    y = np.concatenate([*ys, gy.ravel()]).astype(dtype)
+    z = np.concatenate([*zs, gz.ravel()]).astype(dtype)
+    for n_bins in (72, 36, 7):
+        with np.errstate(all="ignore"):
+            ref = _angle_bins_exact(y, z, n_bins)
+            fast = _angle_bins(y, z, n_bins, _Scratch())
+        assert ref.min() >= 0 and ref.max() == n_bins - 1
+        np.testing.assert_array_equal(fast, ref)
