@@ -3,7 +3,10 @@
 * :class:`LocalPositionEstimator`: fuses position aiding (the NUC's VISION_POSITION_ESTIMATE /
   ODOMETRY, a GNSS fix converted to the local frame) with the IMU, as EKF2 does:
   IMU-driven prediction, constant-gain position (and optional velocity) correction.
-  The estimate is *valid* only while the primary aiding source keeps arriving.
+  The estimate is *valid* only while the primary aiding source keeps arriving. After that it
+  *dead-reckons* on the IMU alone for ``deadreckon_s`` (EKF2_NOAID_TOUT): not valid (no
+  LOCAL_POSITION_NED, no position offboard), but the commander's failsafes may still hold and
+  land on it (:meth:`LocalPositionEstimator.dead_reckoning`), as PX4's do.
 
   Several sources, one frame (EKF2's GNSS + external vision): the first source that arrives
   while the estimate is invalid becomes *primary* and defines the local frame (its bias is
@@ -40,6 +43,10 @@ class EstimatorParams:
 
     timeout_s: float = 0.5
     """Local position turns invalid this long after the last external measurement [s]."""
+    deadreckon_s: float = 5.0
+    """[EKF2_NOAID_TOUT] how long after the last external measurement the IMU-only estimate
+    may still be flown by the failsafes (hold, land) [s]; the IMU drift over it (an attitude
+    error of 0.5 deg leaks 0.09 m/s^2: 1 m in 5 s) is what bounds it."""
     bandwidth_radps: float = 5.0
     """Bandwidth of the position correction [rad/s]."""
     damping: float = 0.8
@@ -106,6 +113,23 @@ class LocalPositionEstimator:
         if not self._initialised or self._t_meas_ns is None:
             return False
         return (t_ns - self._t_meas_ns) <= self.p.timeout_s * 1e9
+
+    def dead_reckoning(self, t_ns: int) -> bool:
+        """True while the estimate coasts on the IMU alone: no longer :meth:`valid`, but the
+        last external measurement is at most ``deadreckon_s`` old."""
+        if not self._initialised or self._t_meas_ns is None or self.valid(t_ns):
+            return False
+        return (t_ns - self._t_meas_ns) <= self.p.deadreckon_s * 1e9
+
+    def usable(self, t_ns: int) -> bool:
+        """:meth:`valid` or :meth:`dead_reckoning`: what a failsafe may hold and land on."""
+        return self.valid(t_ns) or self.dead_reckoning(t_ns)
+
+    def aided_age_s(self, t_ns: int) -> float:
+        """Seconds since the last fused external measurement (inf: none yet)."""
+        if not self._initialised or self._t_meas_ns is None:
+            return math.inf
+        return (t_ns - self._t_meas_ns) * 1e-9
 
     def bias(self, source: AidSource) -> np.ndarray | None:
         """The tracked offset of ``source`` (measurement - estimate) [m, world], or None."""

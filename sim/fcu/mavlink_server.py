@@ -27,6 +27,15 @@ What it does, like PX4 (see the field notes on what an unmodified MAVSDK client 
   setpoint also needs a valid local position. Without a setpoint for ``offboard_loss_s``
   (COM_OF_LOSS_T = 1.0 s) the vehicle leaves OFFBOARD: AUTO.LOITER (hold) for
   ``failsafe_hold_s``, then AUTO.LAND; straight to AUTO.LAND (descend) without local position.
+* Failsafes fly the FCU's own estimate: when the aiding stops (the NUC link dropped with the
+  setpoints) the estimate dead-reckons on the FCU's IMU for ``deadreckon_s``
+  (EKF2_NOAID_TOUT); the failsafe hold brakes to a stop and holds on it, lands once the last
+  aiding is ``failsafe_deadreckon_land_s`` old, and the landing holds its horizontal position
+  on it while dead reckoning lasts (only then a level descent). Hold and land first brake to a
+  stop (zero horizontal velocity), then hold where they stopped, as PX4's do (no flying back
+  to where the vehicle was at the switch). An estimator reset (the aiding
+  back, e.g. the link up again) moves the hold point with the estimate, as PX4 shifts its
+  setpoints by the reset delta, so a jump of the estimate does not move the vehicle.
 * Local position (LOCAL_POSITION_NED) comes from the NUC: VISION_POSITION_ESTIMATE or ODOMETRY,
   fused with the IMU; it is invalid 0.5 s after the last one (position offboard then fails over
   to AUTO.LAND). ``local_position_source="truth"`` makes the SITL's truth the estimate. A baro
@@ -242,6 +251,10 @@ STREAMABLE = frozenset(
 )
 
 
+BRAKED_MPS = 0.2
+"""Horizontal speed below which a hold / land that braked takes its hold point [m/s]."""
+
+
 @dataclass(frozen=True)
 class FcuConfig:
     """Configuration of :class:`FcuCore` (PX4 parameter names in brackets)."""
@@ -257,6 +270,10 @@ class FcuConfig:
     """[COM_OF_LOSS_T] setpoint silence that ends OFFBOARD [s]."""
     failsafe_hold_s: float = 5.0
     """How long the offboard-loss failsafe holds before it lands [s]."""
+    failsafe_deadreckon_land_s: float = 2.0
+    """A hold flown on dead reckoning alone (no aiding) lands once the last aiding is this old
+    [s]: braked to a stop by then (1 s after COM_OF_LOSS_T), with the rest of the estimator's
+    ``deadreckon_s`` (5 s) left for the descent."""
     disarm_land_s: float = 2.0
     """[COM_DISARM_LAND] auto-disarm this long after landing; <= 0 disables [s]."""
     disarm_preflight_s: float = 10.0
@@ -492,7 +509,13 @@ class FcuCore:
         self.home_w: np.ndarray | None = None
         self.home_yaw = 0.0
         self._hold_pos_w = np.zeros(3)
+        self._hold_from_estimate = False
+        """Whether ``_hold_pos_w`` was taken from a usable estimate (else it is recaptured as
+        soon as there is one)."""
         self._hold_yaw = 0.0
+        self._braking = False
+        """Hold / land entered while moving: zero horizontal velocity until below
+        ``BRAKED_MPS``, then the hold point is taken there."""
         self._mode_since_ns = t_ns
         self._armed_ns: int | None = None
         self._landed_since_ns: int | None = None
@@ -548,6 +571,11 @@ class FcuCore:
         """True while the local position estimate is valid."""
         return self.estimator.valid(self.t_ns if t_ns is None else t_ns)
 
+    def position_usable(self, t_ns: int | None = None) -> bool:
+        """The local position is valid, or dead-reckoning (what the failsafes fly on)."""
+        t = self.t_ns if t_ns is None else t_ns
+        return self.local_position_valid(t) or self.estimator.dead_reckoning(t)
+
     def custom_mode(self) -> int:
         """HEARTBEAT custom_mode of the current mode."""
         return self.mode.custom_mode
@@ -571,11 +599,12 @@ class FcuCore:
         return quat_to_euler(self._sensors.q_wb)[2]
 
     def estimate(self) -> Estimate:
-        """The estimate the control loops fly on (world/FLU)."""
+        """The estimate the control loops fly on (world/FLU; dead-reckoned position and
+        velocity too, for the failsafes' hold and land)."""
         s = self._sensors
         q = np.array([0.0, 0.0, 0.0, 1.0]) if s is None else s.q_wb
         w = np.zeros(3) if s is None else s.omega_b
-        if self.local_position_valid():
+        if self.position_usable():
             return Estimate(q, w, self.estimator.pos_w.copy(), self.estimator.vel_w.copy())
         return Estimate(q, w)
 
@@ -610,7 +639,10 @@ class FcuCore:
         if landed:
             return IdleSetpoint()
         if mode == Px4Mode.AUTO_LAND:
-            if self.local_position_valid():
+            if self.position_usable() and self._braking:
+                return TrajectorySetpoint(vel_w=(0.0, 0.0, -self.cfg.land_speed_mps),
+                                          yaw=self._hold_yaw)
+            if self.position_usable():
                 p = self._hold_pos_w
                 return TrajectorySetpoint(
                     pos_w=(float(p[0]), float(p[1]), math.nan),
@@ -619,7 +651,10 @@ class FcuCore:
                 )
             return self._descend()
         # AUTO_LOITER (and any other mode): hold position, or descend without one
-        if self.local_position_valid():
+        if self.position_usable() and self._braking:
+            return TrajectorySetpoint(pos_w=(math.nan, math.nan, float(self._hold_pos_w[2])),
+                                      vel_w=(0.0, 0.0, math.nan), yaw=self._hold_yaw)
+        if self.position_usable():
             p = self._hold_pos_w
             return TrajectorySetpoint(
                 pos_w=(float(p[0]), float(p[1]), float(p[2])), yaw=self._hold_yaw
@@ -683,7 +718,7 @@ class FcuCore:
         if mtype == "VISION_POSITION_ESTIMATE":
             if self.cfg.local_position_source == "nuc" and self.cfg.ev_ctrl & 3:
                 pos_w = self._ev_masked(frames.ned_to_flu([msg.x, msg.y, msg.z]))
-                self.estimator.update_position(t_ns, pos_w, None, AidSource.VISION)
+                self._aid(t_ns, pos_w, None, AidSource.VISION)
                 self.vision_q_wb = frames.quat_ned_frd_to_wb(
                     quat_from_euler(msg.roll, msg.pitch, msg.yaw)
                 )
@@ -835,7 +870,22 @@ class FcuCore:
             return
         if not self.cfg.ev_ctrl & 4:
             vel_w = None
-        self.estimator.update_position(t_ns, self._ev_masked(pos_w), vel_w, AidSource.VISION)
+        self._aid(t_ns, self._ev_masked(pos_w), vel_w, AidSource.VISION)
+
+    def _aid(self, t_ns: int, pos_w: np.ndarray, vel_w: np.ndarray | None,
+             source: AidSource) -> None:
+        """Fuse one aiding measurement; on an estimator reset move the hold point (and the
+        take-off target) by the reset's delta, as PX4 does with its setpoints, so the jump
+        does not fly the vehicle anywhere."""
+        est = self.estimator
+        before, resets, usable = est.pos_w.copy(), est.reset_counter, self.position_usable(t_ns)
+        est.update_position(t_ns, pos_w, vel_w, source)
+        if est.reset_counter == resets or not (usable and self._hold_from_estimate):
+            return
+        delta = est.pos_w - before
+        self._hold_pos_w = self._hold_pos_w + delta
+        if self._takeoff_target_z is not None:
+            self._takeoff_target_z += float(delta[2])
 
     def _ev_masked(self, pos_w: np.ndarray) -> np.ndarray:
         """EKF2_EV_CTRL without horizontal (bit 1) or vertical (bit 2) position: that part of
@@ -870,7 +920,7 @@ class FcuCore:
             b = self.estimator.bias(AidSource.GNSS)
             pos_w[2] = self.estimator.pos_w[2] + (0.0 if b is None else b[2])
         vel_w = frames.ned_to_flu(fix.vel_ned_mps) if self.cfg.gnss_ctrl & 4 else None
-        self.estimator.update_position(t_ns, pos_w, vel_w, AidSource.GNSS)
+        self._aid(t_ns, pos_w, vel_w, AidSource.GNSS)
         return out
 
     def gnss_ok(self, t_ns: int | None = None) -> bool:
@@ -1018,7 +1068,8 @@ class FcuCore:
         return None
 
     def _capture_hold(self) -> None:
-        if self.local_position_valid():
+        self._hold_from_estimate = self.position_usable()
+        if self._hold_from_estimate:
             self._hold_pos_w = self.estimator.pos_w.copy()
         self._hold_yaw = self._yaw()
 
@@ -1027,6 +1078,7 @@ class FcuCore:
         self._mode_since_ns = t_ns
         self.failsafe = failsafe
         self._capture_hold()
+        self._braking = mode in (Px4Mode.AUTO_LOITER, Px4Mode.AUTO_LAND)
         if mode == Px4Mode.AUTO_TAKEOFF:
             self._takeoff_target_z = float(self.estimator.pos_w[2] + self.cfg.takeoff_alt_m)
         out = [self._heartbeat()]
@@ -1104,6 +1156,17 @@ class FcuCore:
         acc_z = float((quat_to_rotmat(sensors.q_wb) @ sensors.specific_force_b)[2]) - GRAVITY_MPS2
         self.baro.update(t_ns, acc_z, sensors.baro_alt_m)
         pos_valid = self.local_position_valid(t_ns)
+        if not self.position_usable(t_ns):
+            self._hold_from_estimate = False
+            self._braking = False
+        elif self._braking and float(np.hypot(*self.estimator.vel_w[:2])) < BRAKED_MPS:
+            self._hold_pos_w[:2] = self.estimator.pos_w[:2]  # stopped: hold here
+            self._braking = False
+        elif not self._hold_from_estimate and self.mode in (Px4Mode.AUTO_LOITER,
+                                                            Px4Mode.AUTO_LAND):
+            # an estimate again (the aiding back after dead reckoning ran out): hold here
+            self._hold_pos_w = self.estimator.pos_w.copy()
+            self._hold_from_estimate = True
         if pos_valid and self.home_w is None and not self.armed:
             self.home_w = self.estimator.pos_w.copy()  # PX4 sets home on the first valid fix
             self.home_yaw = self._yaw()
@@ -1141,7 +1204,8 @@ class FcuCore:
         # offboard loss / position loss
         if self.mode == Px4Mode.OFFBOARD:
             if not self._offboard_ok(t_ns):
-                target = Px4Mode.AUTO_LOITER if pos_valid else Px4Mode.AUTO_LAND
+                # hold on the own estimate, dead-reckoned if the aiding went with the link
+                target = Px4Mode.AUTO_LOITER if self.position_usable(t_ns) else Px4Mode.AUTO_LAND
                 out += self._set_mode(target, t_ns, failsafe="offboard_loss")
             elif isinstance(self.offboard_setpoint, TrajectorySetpoint) and not pos_valid:
                 out += self._set_mode(Px4Mode.AUTO_LAND, t_ns, failsafe="position_loss")
@@ -1149,7 +1213,13 @@ class FcuCore:
             self.mode in (Px4Mode.AUTO_LOITER, Px4Mode.AUTO_TAKEOFF)
             and not pos_valid
             and not self.land_detector.landed
+            and (
+                self.mode == Px4Mode.AUTO_TAKEOFF
+                or not self.position_usable(t_ns)
+                or self.estimator.aided_age_s(t_ns) >= cfg.failsafe_deadreckon_land_s
+            )
         ):
+            # a hold on dead reckoning lands while the IMU-only estimate still holds
             out += self._set_mode(Px4Mode.AUTO_LAND, t_ns, failsafe="position_loss")
         if (
             self.mode == Px4Mode.AUTO_LOITER

@@ -319,6 +319,54 @@ def test_offboard_loss_without_local_position_lands_at_once() -> None:
     assert isinstance(h.core.setpoint(), AttitudeSetpoint)  # descend: no position to hold
 
 
+def test_link_loss_holds_then_lands_on_the_dead_reckoned_estimate() -> None:
+    """The NUC link drops: its vision and its rate setpoints stop together. The FCU holds on its
+    own IMU-only estimate (EKF2_NOAID_TOUT), lands on it 2 s after the last aiding, moves the
+    hold point with the estimate when the aiding comes back with a jump, and descends level
+    only once dead reckoning has run out."""
+    h = Harness(disarm_preflight_s=0.0)
+    h.vision = True
+    h.run(0.2)
+    h.arm()
+    h.send(rate_setpoint())
+    assert h.set_mode(Px4Mode.OFFBOARD) == mav.MAV_RESULT_ACCEPTED
+    h.run(1.0, thrust=0.5, setpoints=rate_setpoint())
+    h.vision = False  # the link drops
+    h.run(0.6, thrust=0.5)
+    assert h.core.mode == Px4Mode.OFFBOARD  # rate setpoints need no position
+    assert not h.core.local_position_valid() and h.core.estimator.dead_reckoning(h.t_ns)
+    est = h.core.estimate()
+    assert est.pos_w is not None and est.vel_w is not None  # the failsafes may fly it
+    h.run(0.5, thrust=0.5)
+    assert h.core.mode == Px4Mode.AUTO_LOITER and h.core.failsafe == "offboard_loss"
+    sp = h.core.setpoint()
+    assert isinstance(sp, TrajectorySetpoint)  # a hold, not a level descent
+    assert np.isfinite(sp.pos_w).all()
+    h.run(0.7, thrust=0.5)
+    assert h.core.mode == Px4Mode.AUTO_LOITER
+    h.run(0.3, thrust=0.5)  # 2.1 s after the last aiding
+    assert h.core.mode == Px4Mode.AUTO_LAND and h.core.failsafe == "position_loss"
+    sp = h.core.setpoint()
+    assert isinstance(sp, TrajectorySetpoint) and np.isfinite(sp.pos_w[:2]).all()
+    assert sp.vel_w[2] == pytest.approx(-0.7)
+    hold = np.array(sp.pos_w[:2])
+    # the link is back, the NUC's estimate 2 m to the left of the FCU's: the estimate resets
+    # onto it and the hold point moves with it
+    h.pos_w = h.core.estimator.pos_w + np.array([0.0, 2.0, 0.0])
+    h.vision = True
+    h.run(0.1, thrust=0.5)
+    assert h.core.local_position_valid()
+    sp = h.core.setpoint()
+    assert isinstance(sp, TrajectorySetpoint)
+    assert np.array(sp.pos_w[:2]) == pytest.approx(hold + np.array([0.0, 2.0]), abs=0.05)
+    # no aiding for good: dead reckoning runs out 5 s after the last fix, then a level descent
+    h.vision = False
+    h.run(4.8, thrust=0.5)
+    assert isinstance(h.core.setpoint(), TrajectorySetpoint)
+    h.run(0.4, thrust=0.5)
+    assert isinstance(h.core.setpoint(), AttitudeSetpoint)
+
+
 def test_any_setpoint_is_proof_of_life() -> None:
     h = Harness(disarm_preflight_s=0.0)
     h.vision = True

@@ -1,5 +1,6 @@
 """The SITL loop in lockstep (sim time, no sockets): ground contact, takeoff/hold/land, an
-attitude-rate client, position setpoints on the NUC's estimate, and real-time pacing."""
+attitude-rate client, position setpoints on the NUC's estimate, a link loss at cruise, and
+real-time pacing."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from pymavlink.dialects.v20 import common as mav
 
 from domain import frames
 from sim import airframe as af
+from sim.fcu.ahrs import FcuImuErrors
+from sim.fcu.control import TrajectorySetpoint
 from sim.fcu.estimator import LandedState
 from sim.fcu.mavlink_server import FcuConfig, Px4Mode
 from sim.fcu.sitl import Sitl, SitlConfig
@@ -128,6 +131,60 @@ def test_position_setpoint_on_the_nuc_estimate_in_ned() -> None:
     assert s.pos_w == pytest.approx([1.0, 0.5, 2.0], abs=0.05)
     assert af.quat_to_euler(s.q_wb)[2] == pytest.approx(math.radians(-30.0), abs=0.02)
     assert sitl.core.estimate().pos_w == pytest.approx(s.pos_w, abs=0.02)
+
+
+def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> None:
+    """Cruising at 2 m/s on the NUC's vision, the NUC link drops (vision and setpoints stop
+    together): the position-loss failsafe lands on the FCU's own dead-reckoned estimate,
+    braked to a stop and holding its horizontal position, and disarms -- instead of a level
+    descent that coasts on at the cruise speed. (The rate-setpoint case, offboard loss ->
+    hold -> land, is test_fcu_mavlink's.)
+
+    On a perfect FCU IMU (as deploy/mission.toml flies for now): with the ICM-42688-P errors
+    and the Mahony AHRS the braking (2 m/s to 0 in ~1 s) pulled the AHRS tilt toward the
+    apparent vertical, 15 deg off in 1.5 s (measured, 2026-12-18), and the dead-reckoned
+    velocity with it; that is the AHRS's to fix (acceleration compensation), not the
+    failsafe's."""
+    sitl = lockstep(FcuConfig(disarm_preflight_s=0.0), record_every=25,
+                    imu_errors=FcuImuErrors(enabled=False))
+    for _ in range(10):
+        send_vision(sitl)
+        sitl.run_for(0.032)
+    assert cmd(sitl, 400, 1) == mav.MAV_RESULT_ACCEPTED
+
+    def target(vx: float) -> mav.MAVLink_set_position_target_local_ned_message:
+        # velocity x, y and vz, height 2 m (NED -2), yaw 0
+        return mav.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mav.MAV_FRAME_LOCAL_NED, 0b1001_1100_0011, 0.0, 0.0, -2.0,
+            vx, 0, 0, 0, 0, 0, 0.0, 0,
+        )  # fmt: skip
+
+    sitl.handle(wire(target(0.0)))
+    assert cmd(sitl, 176, 1, 6) == mav.MAV_RESULT_ACCEPTED
+    for k in range(250):  # climb to 2 m, then 4 s at 2 m/s (MPC_XY_VEL_MAX) along +x
+        send_vision(sitl)
+        sitl.handle(wire(target(0.0 if k < 125 else 2.5)))
+        sitl.run_for(0.032)
+    s = sitl.true_state()
+    assert s.vel_w[0] == pytest.approx(2.0, abs=0.2)  # MPC_XY_VEL_MAX
+    x_drop = s.pos_w[0]
+    sitl.run_for(0.6)  # the link is gone: a velocity setpoint needs a position (PX4)
+    assert sitl.core.mode == Px4Mode.AUTO_LAND and sitl.core.failsafe == "position_loss"
+    assert isinstance(sitl.core.setpoint(), TrajectorySetpoint)  # on the FCU's own estimate
+    sitl.run_for(1.5)
+    s = sitl.true_state()
+    assert np.linalg.norm(s.vel_w[:2]) < 0.3  # braked to a stop
+    for _ in range(150):
+        sitl.run_for(0.1)
+        if not sitl.core.armed:
+            break
+    assert not sitl.core.armed
+    s = sitl.true_state()
+    assert s.pos_w[2] == pytest.approx(0.0, abs=1e-9)
+    assert s.pos_w[0] - x_drop < 4.0  # 2 m/s for the 1 s of COM_OF_LOSS_T, then braked
+    assert abs(s.pos_w[1]) < 0.2
+    xs = [p[0] for _, p, _ in sitl.trajectory if p[0] > x_drop]
+    assert max(xs) - s.pos_w[0] < 1.0  # it held where it stopped, did not wander back
 
 
 def test_realtime_pacing_follows_the_wall_clock() -> None:
