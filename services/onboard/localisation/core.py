@@ -69,6 +69,16 @@ finite state with the position covariance opened to ``reset_pos_std_m`` (the vel
 Timing: IMU stamps give ``dt``; a sample older than or equal to the filter time is dropped
 (``stats.imu_out_of_order``); a gap over ``max_imu_gap_s`` is propagated with the previous
 sample held (counted in ``stats.imu_gaps``) -- ``Q`` grows with ``dt`` so the covariance says so.
+An outage over ``imu_outage_s`` (the FCU link down: the IMU comes over it) is propagated at
+constant velocity with white acceleration of ``imu_outage_accel_std_mps2`` horizontally and
+``imu_outage_accel_std_z_mps2`` vertically (the vehicle braked, held or descended on its own
+meanwhile: the held sample says nothing about it), so the covariance opens enough for the ranges
+that follow to pull the estimate back (``stats.imu_outages``); the vertical one stays smaller,
+as anchors at one or two heights leave a mirror height that an opened height would jump to.
+Sequential scalar updates linearised metres off converge badly (the first range collapses the
+covariance along its line, the rest are then gated), so the first range set after an outage
+re-initialises the position by multilateration around the coasted estimate (velocity, its
+covariance and the accelerometer bias kept).
 A range set stamped ahead of the filter time propagates the filter to its stamp first; one older
 than ``max_range_age_s`` is dropped as stale.
 """
@@ -198,7 +208,8 @@ class LocalisationParams:
     ``degraded_pos_std_m``, ``lost_pos_std_m`` [m] on the largest position std;
     ``reinit_after_rejected_sets``.
 
-    Timing: ``max_imu_gap_s`` [s].
+    Timing: ``max_imu_gap_s`` [s]; ``imu_outage_s`` [s], ``imu_outage_accel_std_mps2`` and
+    ``imu_outage_accel_std_z_mps2`` [m/s²/sqrt(Hz)] (see the module docstring).
 
     Guards: ``imu_max_accel_mps2`` [m/s²] (16 g), ``imu_max_gyro_radps`` [rad/s],
     ``uwb_max_range_m`` [m], ``reset_pos_std_m`` [m] (position std after a non-finite reset;
@@ -231,6 +242,9 @@ class LocalisationParams:
     lost_pos_std_m: float = 2.0
     reinit_after_rejected_sets: int = 20
     max_imu_gap_s: float = 0.05
+    imu_outage_s: float = 0.25
+    imu_outage_accel_std_mps2: float = 2.0
+    imu_outage_accel_std_z_mps2: float = 0.5
     imu_max_accel_mps2: float = 16.0 * GRAVITY_MPS2
     imu_max_gyro_radps: float = 35.0
     uwb_max_range_m: float = 300.0
@@ -262,6 +276,7 @@ class LocalisationStats:
     imu_samples: int = 0
     imu_out_of_order: int = 0
     imu_gaps: int = 0
+    imu_outages: int = 0
     range_sets: int = 0
     range_sets_stale: int = 0
     ranges_accepted: int = 0
@@ -464,6 +479,7 @@ class LocalisationCore:
         self._lever_b = np.asarray(self.config.tag_lever_arm_b_m, dtype=np.float64)
         self._rejected_sets = 0
         self._axis_rejected = 0
+        self._after_outage = False  # an IMU outage since the last range set: re-initialise
         self._b = np.zeros((N_STATES, 3))
         cfg = self.config
         qz = cfg.accel_noise_density if cfg.accel_noise_density_z is None else (
@@ -634,11 +650,14 @@ class LocalisationCore:
         self._time.t_ns = int(t_ns)
         self._time.last_fix_ns = int(t_ns)
         self._rejected_sets = 0
+        self._after_outage = False
         self.initialised = True
         self.stats.initialisations += 1
 
     def _initialise_from_ranges(
-        self, ranges: UwbRangeSet, guess_w_m: ArrayLike | None = None
+        self, ranges: UwbRangeSet, guess_w_m: ArrayLike | None = None,
+        vel_w_mps: ArrayLike = (0.0, 0.0, 0.0), vel_std_mps: float | None = None,
+        accel_bias_b_mps2: ArrayLike = (0.0, 0.0, 0.0),
     ) -> bool:
         """Initialise from one ranging cycle by robust multilateration around ``guess_w_m``
         (default: the mean anchor position; in a tunnel give at least a height guess, anchors on
@@ -656,7 +675,8 @@ class LocalisationCore:
         if not res.ok:
             return False
         self._initialise(ranges.t_ns, res.pos_w_m,
-                         res.cov_w_m2 * 4.0 + np.eye(3) * cfg.init_pos_std_floor_m**2)
+                         res.cov_w_m2 * 4.0 + np.eye(3) * cfg.init_pos_std_floor_m**2,
+                         vel_w_mps, vel_std_mps, accel_bias_b_mps2)
         return True
 
     # -- inputs
@@ -691,7 +711,13 @@ class LocalisationCore:
         dt = (t - t0) * 1e-9
         if dt > self.config.max_imu_gap_s:
             self.stats.imu_gaps += 1
-        if self._q_wb is not None and self._have_imu:
+        if dt > self.config.imu_outage_s:
+            self.stats.imu_outages += 1
+            self._after_outage = True
+            c = self.config
+            self._propagate(dt, accel_input=False, q_floor=np.array(
+                [c.imu_outage_accel_std_mps2**2] * 2 + [c.imu_outage_accel_std_z_mps2**2]))
+        elif self._q_wb is not None and self._have_imu:
             self._propagate(dt)
         else:  # no attitude yet (or no previous sample): constant velocity, inflated noise
             self._propagate(dt, accel_input=False)
@@ -705,7 +731,10 @@ class LocalisationCore:
         self._omega = (float(imu.gyro_b_radps[0]), float(imu.gyro_b_radps[1]),
                        float(imu.gyro_b_radps[2]))
 
-    def _propagate(self, dt: float, accel_input: bool = True) -> None:
+    def _propagate(self, dt: float, accel_input: bool = True,
+                   q_floor: float | NDArray[np.float64] = 1.0) -> None:
+        """Predict over ``dt`` [s]; without ``accel_input`` at constant velocity with white
+        acceleration of at least ``q_floor`` [m²/s³] (per world axis, or one for all)."""
         cfg = self.config
         kf = self.kf
         f = self._f
@@ -724,7 +753,7 @@ class LocalisationCore:
             u = (r @ self._u_f_b + GRAVITY_W_MPS2).reshape(3, 1)
         else:
             u = np.zeros((3, 1))
-            q_acc = np.maximum(q_acc, 1.0)  # unknown acceleration: ~1 m/s² white
+            q_acc = np.maximum(q_acc, q_floor)  # unknown acceleration: ~1 m/s² white
         q = np.zeros((N_STATES, N_STATES))
         qd = np.diag(q_acc)
         q[_P, _P] = qd * (dt**3 / 3.0)
@@ -765,6 +794,14 @@ class LocalisationCore:
             self.stats.range_sets_stale += 1
             return (), False
         self._advance_to(int(ranges.t_ns))
+        if self._after_outage and len(ranges.ranges) >= cfg.min_init_ranges:
+            x, p = self.kf.x[:, 0], self.kf.P
+            if self._initialise_from_ranges(
+                    ranges, x[_P].copy(), vel_w_mps=x[_V].copy(),
+                    vel_std_mps=float(math.sqrt(max(np.diag(p[_V, _V]).max(), 0.0))),
+                    accel_bias_b_mps2=x[_B].copy()):
+                return tuple(RangeVerdict(r.anchor_id, True, 0.0, 0.0, "init")
+                             for r in ranges.ranges), True
         out = tuple(self._update_range(r) for r in ranges.ranges)
         if out and not any(v.accepted for v in out):
             self._rejected_sets += 1

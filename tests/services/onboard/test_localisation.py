@@ -428,6 +428,41 @@ def test_out_of_order_and_gap_handling() -> None:
     assert core.t_ns == 540_000_000
 
 
+def test_an_imu_outage_opens_the_covariance_so_the_ranges_pull_the_estimate_back() -> None:
+    """The FCU link (which carries the IMU) drops for 3 s while the vehicle, cruising at
+    2.5 m/s, brakes to a stop on its own: constant-velocity prediction puts the estimate ~6 m
+    ahead; the first range set re-initialises the position around it (a held sample with the
+    ordinary process noise would gate them all), the velocity converges from its opened
+    covariance."""
+    rng = np.random.default_rng(3)
+    fly = ImuSample(0, "imu", (0.0, 0.0, G), (0.0, 0.0, 0.0))
+    core = LocalisationCore()
+    core.step(AttitudeEvent(LEVEL_Q))
+    core.step(InitialiseEvent(0, (0.0, 0.0, 3.5), np.eye(3) * 0.01, vel_w_mps=(2.5, 0.0, 0.0),
+                              vel_std_mps=0.05))
+    dt_ns = 4_000_000
+    for k in range(1, 251):  # 1 s of cruise at 2.5 m/s, ranges at 10 Hz
+        t = k * dt_ns
+        core.step(ImuEvent(replace(fly, t_ns=t)))
+        if k % UWB_EVERY == 0:
+            core.step(RangesEvent(_hover_ranges(t, np.array([2.5 * t * 1e-9, 0.0, 3.5]), rng)))
+    stopped = np.array([2.5 + 1.25, 0.0, 3.5])  # braked at 2.5 m/s² during the outage
+    t0 = 4_000_000_000  # the IMU comes back 3 s later
+    core.step(ImuEvent(replace(fly, t_ns=t0)))
+    assert core.stats.imu_outages == 1
+    assert np.linalg.norm(core.state().pos_w_m - stopped) > 4.0  # coasted on
+    for k in range(1, 251):
+        t = t0 + k * dt_ns
+        core.step(ImuEvent(replace(fly, t_ns=t)))
+        if k % UWB_EVERY == 0:
+            core.step(RangesEvent(_hover_ranges(t, stopped, rng)))
+        if k == UWB_EVERY:  # the first ranging cycle after the outage
+            assert np.linalg.norm((core.state().pos_w_m - stopped)[:2]) < 0.3
+    assert np.linalg.norm(core.state().pos_w_m - stopped) < 0.3
+    assert np.linalg.norm(core.state().vel_w_mps) < 0.5
+    assert core.stats.initialisations == 2  # multilaterated around the coasted estimate
+
+
 def test_imu_rate_output_converts_to_state_estimate() -> None:
     core = _static_core(np.array([1.0, 2.0, 3.0]))
     outs = [core.step(ImuEvent(ImuSample(k * 4_000_000, "imu", (0.0, 0.0, G),
