@@ -418,8 +418,14 @@ class Lidar:
                              f"orientations, got {pos.shape} and {q.shape}")
         rot = quat_to_matrix(q)  # (C, 3, 3)
         d = self._true_dirs.reshape(cfg.channels, c, 3)
-        # per column c: d[:, c] @ rot[c].T (batched matmul: ~7x faster than the einsum)
-        dirs_w = np.matmul(d.transpose(1, 0, 2), rot.transpose(0, 2, 1)).transpose(1, 0, 2)
+        # per column c: d[:, c] @ rot[c].T, one world component at a time over (channels, C)
+        # arrays with the column's row of rot broadcast (3x faster than the batched matmul of
+        # 3 x 3 matrices, ~7x faster than the einsum; the directions agree to 1 ulp of float64
+        # and the scans cast from them are the same float32 points)
+        d0, d1, d2 = d[..., 0], d[..., 1], d[..., 2]
+        dirs_w = np.empty((cfg.channels, c, 3))
+        for i in range(3):
+            dirs_w[..., i] = d0 * rot[:, i, 0] + d1 * rot[:, i, 1] + d2 * rot[:, i, 2]
         dirs_w = dirs_w.reshape(-1, 3)
         origins = np.broadcast_to(pos[None], (cfg.channels, c, 3)).reshape(-1, 3)
         return origins, dirs_w
