@@ -77,8 +77,8 @@ that follow to pull the estimate back (``stats.imu_outages``); the vertical one 
 as anchors at one or two heights leave a mirror height that an opened height would jump to.
 Sequential scalar updates linearised metres off converge badly (the first range collapses the
 covariance along its line, the rest are then gated), so the first range set after an outage
-re-initialises the position by multilateration around the coasted estimate (velocity, its
-covariance and the accelerometer bias kept).
+re-initialises the position by multilateration around the coasted estimate, its covariance the
+prior (velocity, its covariance and the accelerometer bias kept).
 A range set stamped ahead of the filter time propagates the filter to its stamp first; one older
 than ``max_range_age_s`` is dropped as stale.
 """
@@ -657,11 +657,12 @@ class LocalisationCore:
     def _initialise_from_ranges(
         self, ranges: UwbRangeSet, guess_w_m: ArrayLike | None = None,
         vel_w_mps: ArrayLike = (0.0, 0.0, 0.0), vel_std_mps: float | None = None,
-        accel_bias_b_mps2: ArrayLike = (0.0, 0.0, 0.0),
+        accel_bias_b_mps2: ArrayLike = (0.0, 0.0, 0.0), prior_std_m: ArrayLike | None = None,
     ) -> bool:
         """Initialise from one ranging cycle by robust multilateration around ``guess_w_m``
         (default: the mean anchor position; in a tunnel give at least a height guess, anchors on
-        the walls at one height cannot tell above from below). Returns success."""
+        the walls at one height cannot tell above from below), per axis ``prior_std_m`` [m]
+        (default ``init_prior_std_m``), with the given velocity (std) and bias. Returns success."""
         cfg = self.config
         rs = tuple(r for r in ranges.ranges if self._range_plausible(r))
         if len(rs) < cfg.min_init_ranges:
@@ -670,7 +671,8 @@ class LocalisationCore:
         meas = np.array([r.range_m for r in rs], dtype=np.float64)
         guess = anchors.mean(axis=0) if guess_w_m is None else np.asarray(guess_w_m, float)
         lever_w = self._rot @ self._lever_b
-        res = multilaterate(anchors, meas, guess - lever_w, cfg.init_prior_std_m,
+        res = multilaterate(anchors, meas, guess - lever_w,
+                            cfg.init_prior_std_m if prior_std_m is None else prior_std_m,
                             range_std_m=cfg.range_std_m, min_ranges=cfg.min_init_ranges)
         if not res.ok:
             return False
@@ -799,7 +801,8 @@ class LocalisationCore:
             if self._initialise_from_ranges(
                     ranges, x[_P].copy(), vel_w_mps=x[_V].copy(),
                     vel_std_mps=float(math.sqrt(max(np.diag(p[_V, _V]).max(), 0.0))),
-                    accel_bias_b_mps2=x[_B].copy()):
+                    accel_bias_b_mps2=x[_B].copy(),
+                    prior_std_m=np.sqrt(np.maximum(np.diag(p[_P, _P]), 1e-6))):
                 return tuple(RangeVerdict(r.anchor_id, True, 0.0, 0.0, "init")
                              for r in ranges.ranges), True
         out = tuple(self._update_range(r) for r in ranges.ranges)
