@@ -36,9 +36,15 @@ __all__ = ["COMPARE_LENGTH_M", "PUBLISHED", "CommonArea", "CompareRun", "common_
 COMPARE_LENGTH_M = 30.0
 """Default ``--compare`` flight [m]. The paper's 200 m twice, with its 1280 x 720 camera at
 10 fps (about a second of rendering per frame on one core) and two reconstructions, takes well
-over an hour on 2 cores. Measured on the shared 2-core VM: a 30 m paper-mode flight with its
-camera 213 s, its reconstruction 277 s; adit's run costs less (5 fps), so 30 m of each fits the
-20 minutes with a margin for the machine's load."""
+over an hour on 2 cores. Measured on the shared 2-core VM, step by step at a lighter load: a
+30 m paper-mode flight with its camera 213 s, its reconstruction 277 s, adit's flight 89 s and
+reconstruction 152 s (12 min in all). One whole ``adit demo --compare`` from a clean clone
+(2026-12-18, while the full test suite and other flights ran: 1-min load average median 9.9,
+max 25 on 2 cores) took 29.4 min: paper flight 306 s, its reconstruction 971 s (image
+selection of its 341 frames 461 s), adit's flight 312 s, reconstruction 172 s; 1067 s of CPU
+(user + system) in all. 30 m gives each method 3 counted stations (20, 25, 30 m): the first
+~15 m are seen only ahead of the forward camera (never framed whole), and the flown stretch
+ends ~2 m past the length."""
 
 PUBLISHED: Mapping[str, str] = {
     "length": "200 (real highway tunnel); ~250 (simulated mine)",
@@ -467,9 +473,11 @@ def run_compare(out_dir: Path, length_m: float, timeout_s: float, adit: Runner) 
         "centroid, heading along the centre chain; its camera 1280 x 720 at 5 fps, 69° FoV, the "
         "D435i's RGB sensor).",
         f"The paper flew 200 m. {length_m:g} m is flown here so that both flights and both "
-        "reconstructions fit 20 minutes on 2 cores: the paper's camera renders about a frame "
-        "a second on one core at 10 fps (twice adit's 5 fps); `adit demo --compare --length "
-        "200` flies the paper's length (over an hour here).",
+        "reconstructions aim at 20 minutes on 2 cores (about 12 min measured step by step on a "
+        "lightly loaded 2-core VM; a whole run on the same VM at a load average of ~10 took "
+        "29 min): the paper's camera renders about a frame a second on one core at 10 fps "
+        "(twice adit's 5 fps); `adit demo --compare --length 200` flies the paper's length "
+        "(over an hour here).",
         f"The paper's tie-point bins (50 / 100 / 200 m between a pair's cameras) need "
         f"baselines a {length_m:g} m flight cannot have: every pair falls in the first; Table "
         "2's classes are by GSD, and the simulated 1280 x 720 camera a few metres from the "
