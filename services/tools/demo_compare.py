@@ -21,6 +21,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -356,8 +357,10 @@ def _why_none(paper: CompareRun, adit: CompareRun, c: CommonArea | None = None) 
 
 
 def _md_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+    def cell(c: object) -> str:  # a '|' in a cell ("median |error|") would split the column
+        return str(c).replace("|", "\\|")
     return ["| " + " | ".join(head) + " |", "|" + "---|" * len(head),
-            *("| " + " | ".join(str(c) for c in r) + " |" for r in rows), ""]
+            *("| " + " | ".join(cell(c) for c in r) + " |" for r in rows), ""]
 
 
 def _html_table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
@@ -436,7 +439,7 @@ def _paper_figures(base: Path, c: CompareRun) -> list[tuple[str, str]]:
     out = []
     for f in sorted(d.glob("fig*.png")):
         num = f.stem[3:5].lstrip("0")
-        out.append((f"Fig. {num} ({c.method} method)", str(f.relative_to(base))))
+        out.append((f"Fig. {num} ({c.method} method)", os.path.relpath(f, base)))
     return out
 
 

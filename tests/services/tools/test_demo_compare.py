@@ -199,7 +199,13 @@ def test_compare_flies_both_methods_on_the_same_world_then_reconstructs_and_repo
     assert "paper/reconstruction/report.html" in page
     assert "paper/reconstruction/figures/paper/fig06_sectors.png" in page
     assert "Fig. 6 (paper method)" in page and "Fig. 6 (adit method)" in page
-    assert (tmp_path / "compare.md").read_text().count("|") > 50
+    md = (tmp_path / "compare.md").read_text()
+    assert md.count("|") > 50
+    # every row of the 4-column table has 5 column bars ("median |error|" is escaped)
+    table = [ln for ln in md.splitlines() if ln.startswith("| ") and "paper" not in ln[:9]]
+    rows4 = [ln for ln in table if ln.replace("\\|", "").count("|") == 5]
+    assert len(rows4) >= len(compare_rows(PAPER, ADIT))
+    assert all(ln.replace("\\|", "").count("|") in (4, 5) for ln in table)
 
 
 def test_a_failed_flight_still_writes_the_report_and_fails(tmp_path: Path) -> None:
