@@ -27,7 +27,6 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from sim import airframe as af
-from sim.fcu.ahrs import FcuImuErrors
 from sim.fcu.control import ControlParams
 from sim.fcu.gnss import GnssParams
 from sim.fcu.mavlink_server import FcuConfig, Px4Mode
@@ -102,10 +101,7 @@ def make_sitl(airframe: af.AirframeParams | None = None, gnss_seed: int = 7) -> 
         nuc_bind_port=0,
         nuc_remote_port=None,
         gnss=GnssParams(seed=gnss_seed),
-        # a perfect FCU IMU: these check the MAVLink contract MAVSDK's own scripts need; with
-        # the ICM-42688-P errors on, the Mahony estimate's tilt error during offboard_attitude's
-        # 30 deg rolls reached 4.6 deg (truth -34.6 deg): the FCU estimator's open issue (11)
-        imu_errors=FcuImuErrors(enabled=False),
+        # the FCU's IMU errors on (the default): the scripts fly on its own attitude estimate
     )
     return Sitl(cfg)
 

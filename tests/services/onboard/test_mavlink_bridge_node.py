@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import socket
 import threading
 import time
@@ -41,7 +42,6 @@ from services.runtime.bus import Bus
 from services.runtime.clock import WallClock
 from services.runtime.registry import resolve_kind
 from services.runtime.service import ServiceContext
-from sim.fcu.ahrs import FcuImuErrors
 from sim.fcu.control import RateSetpoint
 from sim.fcu.mavlink_server import Px4Mode
 from sim.fcu.sitl import Sitl, SitlConfig
@@ -112,10 +112,9 @@ class Feeder:
 @pytest.fixture
 def rig() -> Iterator[tuple[Bus, Sitl, MavlinkBridgeNode]]:
     bridge_port = _free_udp_port()
-    # a perfect FCU IMU: this checks the bridge's plumbing (the SITL's attitude reaches the bus
-    # unchanged), not the FCU's estimator (tests/sim/test_fcu_attitude.py)
+    # the FCU's IMU errors on (the default): it reports its own estimate, not the truth
     sitl = Sitl(SitlConfig(api_bind_port=0, api_remote_port=_free_udp_port(), nuc_bind_port=0,
-                           nuc_remote_port=bridge_port, imu_errors=FcuImuErrors(enabled=False)))
+                           nuc_remote_port=bridge_port))
     bus = Bus.in_memory()
     cfg = MavlinkBridgeNodeConfig(udp_bind_host="127.0.0.1", udp_bind_port=bridge_port,
                                   udp_remote_port=sitl.port("nuc"),
@@ -160,8 +159,12 @@ def test_bridge_flies_the_sitl_through_arm_offboard_hold_disarm(rig) -> None:
         # the FCU's status and attitude reach the bus (SITL boots in AUTO.LOITER, disarmed)
         st = status.wait(lambda m: m.mode is FlightMode.HOLD)
         assert not st.armed
+        # plumbing: the SITL's attitude (its estimate, tests/sim/test_fcu_attitude.py checks
+        # that one) reaches the bus unchanged; at rest it moves ~0.1 deg/s (the yaw drift)
         att = attitude.wait(lambda m: True)
-        assert np.allclose(att.q_wb, (0, 0, 0, 1), atol=1e-3)
+        assert sitl.attitude is not None
+        dot = abs(float(np.dot(att.q_wb, sitl.attitude.q_wb)))
+        assert 2.0 * math.acos(min(dot, 1.0)) < 1e-3
         acc = imu.wait(lambda m: True).accel_b_mps2
         assert acc[2] == pytest.approx(9.81, abs=0.3)  # FLU: specific force up at rest
         deadline = time.monotonic() + 2.0
