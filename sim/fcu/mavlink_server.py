@@ -36,6 +36,11 @@ What it does, like PX4 (see the field notes on what an unmodified MAVSDK client 
   to where the vehicle was at the switch). An estimator reset (the aiding
   back, e.g. the link up again) moves the hold point with the estimate, as PX4 shifts its
   setpoints by the reset delta, so a jump of the estimate does not move the vehicle.
+  Before COM_OF_LOSS_T ends OFFBOARD, a body-rate setpoint older than
+  ``rate_setpoint_timeout_s`` is no longer flown: the vehicle levels and holds its vertical
+  speed at zero (ArduPilot's guided attitude timeout levels it too); held for the whole second
+  as PX4 does, the rate the NUC's MPC commanded at the drop kept pitching the vehicle (a 3 s
+  link-drop flight reached 6.8 m/s from 3.3 m/s and lost 0.8 m of height before the hold).
 * Local position (LOCAL_POSITION_NED) comes from the NUC: VISION_POSITION_ESTIMATE or ODOMETRY,
   fused with the IMU; it is invalid 0.5 s after the last one (position offboard then fails over
   to AUTO.LAND). ``local_position_source="truth"`` makes the SITL's truth the estimate. A baro
@@ -270,6 +275,9 @@ class FcuConfig:
     """[COM_OF_LOSS_T] setpoint silence that ends OFFBOARD [s]."""
     failsafe_hold_s: float = 5.0
     """How long the offboard-loss failsafe holds before it lands [s]."""
+    rate_setpoint_timeout_s: float = 0.2
+    """A body-rate setpoint older than this is flown as level attitude holding the vertical
+    speed at zero until the offboard-loss failsafe (<= 0: the last one is held, as PX4) [s]."""
     failsafe_deadreckon_land_s: float = 2.0
     """A hold flown on dead reckoning alone (no aiding) lands once the last aiding is this old
     [s]: braked to a stop by then (1 s after COM_OF_LOSS_T), with the rest of the estimator's
@@ -608,16 +616,18 @@ class FcuCore:
             return Estimate(q, w, self.estimator.pos_w.copy(), self.estimator.vel_w.copy())
         return Estimate(q, w)
 
-    def _descend(self) -> AttitudeSetpoint:
-        """Level attitude, thrust from the baro vertical speed (or a fixed fraction of hover)."""
+    def _descend(self, vz_sp: float | None = None) -> AttitudeSetpoint:
+        """Level attitude, thrust from the baro vertical speed toward ``vz_sp`` [m/s] (default
+        the descent at ``land_speed_mps``; without a baro a fixed fraction of hover to descend,
+        hover to hold)."""
         hover = self.cfg.control.hover_thrust_norm
         if self.baro.valid:
-            vz_sp = -self.cfg.land_speed_mps
+            vz_sp = -self.cfg.land_speed_mps if vz_sp is None else vz_sp
             acc = self.cfg.descend_vz_gain * (vz_sp - self.baro.vz)
             thrust = hover * (1.0 + acc / GRAVITY_MPS2)
             thrust = min(max(thrust, self.cfg.control.thr_min), 1.5 * hover)
-        else:
-            thrust = self.cfg.descend_thrust_ratio * hover
+        else:  # no baro: a fixed fraction of hover to descend, hover to hold
+            thrust = self.cfg.descend_thrust_ratio * hover if vz_sp is None or vz_sp < 0 else hover
         q = quat_from_euler(0.0, 0.0, self._yaw())
         return AttitudeSetpoint(
             q_wb=(float(q[0]), float(q[1]), float(q[2]), float(q[3])), thrust_norm=thrust
@@ -630,6 +640,11 @@ class FcuCore:
         mode = self.mode
         landed = self.land_detector.landed
         if mode == Px4Mode.OFFBOARD and self.offboard_setpoint is not None:
+            timeout = self.cfg.rate_setpoint_timeout_s
+            if (isinstance(self.offboard_setpoint, RateSetpoint) and timeout > 0.0
+                    and self.last_setpoint_ns is not None
+                    and self.t_ns - self.last_setpoint_ns > timeout * 1e9):
+                return self._descend(0.0)  # stale rates: level, hold the height
             return self.offboard_setpoint
         if mode == Px4Mode.AUTO_TAKEOFF and self._takeoff_target_z is not None:
             p = self._hold_pos_w

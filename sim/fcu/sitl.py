@@ -252,8 +252,11 @@ class Sitl:
         )
         thrust = None if self.last_control is None else self.last_control.thrust_norm
         out = self.core.update(self.t_ns, sensors, thrust)
+        # dead-reckoned too (a failsafe flying on it): that velocity is the AHRS's own specific
+        # force integrated, so it aids nothing but keeps the accelerometer from being taken for
+        # gravity while the failsafe brakes (the tilt ran 15 deg toward the apparent vertical)
         self.imu.observe_velocity(self.t_ns, self.core.estimator.vel_w
-                                  if self.core.local_position_valid(self.t_ns) else None,
+                                  if self.core.position_usable(self.t_ns) else None,
                                   on_ground=self.core.landed)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)

@@ -367,6 +367,29 @@ def test_link_loss_holds_then_lands_on_the_dead_reckoned_estimate() -> None:
     assert isinstance(h.core.setpoint(), AttitudeSetpoint)
 
 
+def test_stale_rate_setpoints_level_the_vehicle_until_the_offboard_loss() -> None:
+    """A body-rate setpoint is not flown for the whole COM_OF_LOSS_T once the setpoints stop:
+    after rate_setpoint_timeout_s (0.2 s) the vehicle levels (yaw kept) at hover thrust
+    (no baro here) until the failsafe takes over."""
+    h = Harness(disarm_preflight_s=0.0)
+    h.arm()
+    pitching = mav.MAVLink_set_attitude_target_message(
+        0, 1, 1, mav.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, [1, 0, 0, 0], 0.0, 0.3, 0.0, 0.6)
+    h.send(pitching)
+    assert h.set_mode(Px4Mode.OFFBOARD) == mav.MAV_RESULT_ACCEPTED
+    h.run(0.5, thrust=0.6, setpoints=pitching)
+    assert isinstance(h.core.setpoint(), RateSetpoint)
+    h.run(0.15, thrust=0.6)
+    assert isinstance(h.core.setpoint(), RateSetpoint)  # a late setpoint or two: still flown
+    h.run(0.1, thrust=0.6)
+    sp = h.core.setpoint()
+    assert h.core.mode == Px4Mode.OFFBOARD and isinstance(sp, AttitudeSetpoint)
+    assert sp.q_wb == pytest.approx((0.0, 0.0, 0.0, 1.0), abs=1e-9)  # level, heading kept
+    assert sp.thrust_norm == pytest.approx(h.core.cfg.control.hover_thrust_norm)
+    h.send(pitching)  # setpoints again: flown again
+    assert isinstance(h.core.setpoint(), RateSetpoint)
+
+
 def test_any_setpoint_is_proof_of_life() -> None:
     h = Harness(disarm_preflight_s=0.0)
     h.vision = True

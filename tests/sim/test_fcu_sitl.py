@@ -13,7 +13,6 @@ from pymavlink.dialects.v20 import common as mav
 
 from domain import frames
 from sim import airframe as af
-from sim.fcu.ahrs import FcuImuErrors
 from sim.fcu.control import TrajectorySetpoint
 from sim.fcu.estimator import LandedState
 from sim.fcu.mavlink_server import FcuConfig, Px4Mode
@@ -140,13 +139,11 @@ def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> Non
     descent that coasts on at the cruise speed. (The rate-setpoint case, offboard loss ->
     hold -> land, is test_fcu_mavlink's.)
 
-    On a perfect FCU IMU (as deploy/mission.toml flies for now): with the ICM-42688-P errors
-    and the Mahony AHRS the braking (2 m/s to 0 in ~1 s) pulled the AHRS tilt toward the
-    apparent vertical, 15 deg off in 1.5 s (measured, 2026-12-18), and the dead-reckoned
-    velocity with it; that is the AHRS's to fix (acceleration compensation), not the
-    failsafe's."""
-    sitl = lockstep(FcuConfig(disarm_preflight_s=0.0), record_every=25,
-                    imu_errors=FcuImuErrors(enabled=False))
+    With the FCU's IMU errors and its AHRS (the default): the AHRS is aided with the
+    dead-reckoned velocity too; without that aiding the braking pulled its tilt toward the
+    apparent vertical, 15 deg off in 1.5 s, and the dead reckoning ran off with it (measured,
+    2026-12-18)."""
+    sitl = lockstep(FcuConfig(disarm_preflight_s=0.0), record_every=25)
     for _ in range(10):
         send_vision(sitl)
         sitl.run_for(0.032)
@@ -182,7 +179,7 @@ def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> Non
     s = sitl.true_state()
     assert s.pos_w[2] == pytest.approx(0.0, abs=1e-9)
     assert s.pos_w[0] - x_drop < 4.0  # 2 m/s for the 1 s of COM_OF_LOSS_T, then braked
-    assert abs(s.pos_w[1]) < 0.2
+    assert abs(s.pos_w[1]) < 0.5  # 0.25 m: the IMU errors over ~4 s of dead reckoning
     xs = [p[0] for _, p, _ in sitl.trajectory if p[0] > x_drop]
     assert max(xs) - s.pos_w[0] < 1.0  # it held where it stopped, did not wander back
 
