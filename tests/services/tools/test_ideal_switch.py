@@ -22,10 +22,8 @@ def test_errors_are_on_by_default_and_ideal_turns_every_one_off() -> None:
     prof = load_profile(MISSION_PROFILE, mission_overrides(args, MISSION_PROFILE))
     names = _with_errors(prof)
     assert {"uwb", "camera"} <= set(names)
-    # the FCU's IMU errors are off by default for now (deploy/mission.toml says why)
-    assert all(prof.services[n].config.errors.enabled for n in names if n != "fcu")
-    if "fcu" in names:
-        assert not prof.services["fcu"].config.errors.enabled
+    assert "fcu" in names  # the FCU's IMU and its own attitude estimate
+    assert all(prof.services[n].config.errors.enabled for n in names)
     args = build_parser().parse_args(["mission", "--camera", "--ideal"])
     ov = mission_overrides(args, MISSION_PROFILE)
     ideal = load_profile(MISSION_PROFILE, ov)
