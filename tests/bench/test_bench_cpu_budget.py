@@ -21,6 +21,34 @@ Options: ``ADIT_BENCH_CPU_MODE`` (``lockstep`` or ``realtime``), ``ADIT_BENCH_CP
 (default 20), ``ADIT_BENCH_CPU_LIDAR`` (``64x512``, the mission profile's, or ``128x1024``),
 ``ADIT_BENCH_CPU_FOXGLOVE=1`` (the profile's Foxglove bridge on, no client),
 ``ADIT_BENCH_CPU_CAMERA=1`` (``adit mission --camera``).
+
+Measured (2026-12-18, lockstep, highway 20 m, 64x512, the shared 2-core VM; CPU-s per sim-s):
+
+================  ======  ======  =========================================================
+process           before  after   (after: deskew per column, LiDAR rays per component, the
+                                  sim sensors on the wall clock; FCU IMU errors on)
+================  ======  ======  =========================================================
+physics            0.439   0.413
+fcu                0.303   0.324  its own attitude estimator on in the after-run
+localisation       0.277   0.280
+recorder           0.252   0.251
+lidar              0.277   0.239
+controller         0.195   0.225
+mavlink_bridge     0.222   0.221
+imu                0.250   0.211
+navigator          0.194   0.164
+mission            0.126   0.149
+tracker            0.141   0.147
+uwb                0.119   0.091
+supervisor         0.070   0.069
+total              2.867   2.784  of which Zenoh's native threads 0.60 (after)
+================  ======  ======  =========================================================
+
+No process dominates: the floor is per message. Each received sample costs ~0.1 ms of CPU
+here (Zenoh's rx/net threads + the Python callback, decode, queue and executor; 0.13 ms for a
+bare ``subscribe_raw`` of a 218-byte JSON SimTruth at 460 Hz, loaded machine), and the stack
+receives ~5000 samples per sim-second (the 250 Hz clock, truth, motors and IMU fanned out to
+the services and the recorder).
 """
 
 from __future__ import annotations
