@@ -8,8 +8,9 @@ costs a fraction of a second of flight), and the restarted service resumes
 the tracker seeding from the estimate, the controller and navigator stateless). Each case must
 end with 0 collisions and the mission's whole length flown and landed.
 
-A 1 s LiDAR dropout (the simulated LiDAR blind for 1 s of sim time from station 12 m: no scan
-at all) must lead to HOLD, then NAVIGATE again, and the same outcome.
+A 1 s LiDAR dropout (the simulated LiDAR blind for 1 s of sim time from x = 16 m: no scan
+at all) must lead to HOLD, then NAVIGATE again, and the same outcome; ``make test`` flies it in
+the navigator-kill flight, after the navigator is back.
 
 A hostile peer (an anonymous bus session) publishes waypoints 1 km to the side, fresh-stamped,
 for 5 s of NAVIGATE while the recorder is SIGKILLed: the geofences reject the waypoints (0
@@ -17,8 +18,8 @@ collisions, the mission completes), and the recording's gap (the killed recorder
 message to its successor's first) is at most 1 s of wall time (its open chunk, at most
 ``flush_interval_s`` = 0.5 s, plus the restart).
 
-``make test`` flies one representative kill (the navigator: the lockstep deadlock of the issue),
-the dropout and the hostile peer with the recorder crash.
+``make test`` flies one representative kill (the navigator: the lockstep deadlock of the issue)
+followed by the dropout in one flight, and the hostile peer with the recorder crash.
 The whole matrix (every onboard service, the NLOS rate, the link drop, the estimate gone while
 landing) is ``tests/bench/test_bench_fault_injection.py`` (``make bench``): each flight takes
 minutes on a loaded two-core machine.
@@ -43,6 +44,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[3]
 LENGTH_M = 25.0
 RESTART_GOAL_S = 1.0
+DROPOUT_AT_X_M = 16.0
 
 
 def fly_with_kill(run: Path, kill: str, kill_at_m: float = 8.0,
@@ -85,24 +87,22 @@ def check_restart_goal(fault: dict[str, Any]) -> None:
 @pytest.mark.processes
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_sigkill_of_the_navigator_in_navigate_completes_the_mission(tmp_path: Path) -> None:
-    summary, fault, log = fly_with_kill(tmp_path / "run", "navigator")
-    check_flight(summary, fault, log)
-
-
-@pytest.mark.processes
-@pytest.mark.slow
-@pytest.mark.timeout(600)
-def test_a_one_second_lidar_dropout_holds_then_resumes(tmp_path: Path) -> None:
-    summary, fault, log = fly_with_kill(tmp_path / "run", "", extra=(
-        "--set", "services.lidar.params.dropout_after_x_m=12.0",
+def test_sigkill_of_the_navigator_then_a_lidar_dropout_complete_the_mission(
+        tmp_path: Path) -> None:
+    """One flight, two faults in turn (one flight instead of two keeps ``make test`` short):
+    the navigator SIGKILLed at 6 m, then the LiDAR blind for 1 s from x = 16 m. After the
+    dropout the mission must go NAVIGATE -> HOLD -> NAVIGATE."""
+    summary, fault, log = fly_with_kill(tmp_path / "run", "navigator", kill_at_m=6.0, extra=(
+        "--set", f"services.lidar.params.dropout_after_x_m={DROPOUT_AT_X_M}",
         "--set", "services.lidar.params.dropout_s=1.0"))
-    phases = [p for p, _ in fault["phases"]]
-    print(fault["phases"], {k: summary.get(k) for k in ("distance_m", "collisions", "landed")})
-    i = phases.index("navigate")
-    assert phases[i:i + 3] == ["navigate", "hold", "navigate"], (fault["phases"], log)
-    assert summary["collisions"] == 0 and summary["landed"], log
-    assert summary["distance_m"] >= LENGTH_M - 2.0, log
+    check_flight(summary, fault, log)
+    # from the last NAVIGATE entered before the dropout (the mission's distance counts from
+    # the take-off point, about 2 m short of x, hence 1 m of margin)
+    seen = [p for p, _ in fault["phases"]]
+    start = max(i for i, (p, d) in enumerate(fault["phases"])
+                if p == "navigate" and d < DROPOUT_AT_X_M - 1.0)
+    assert seen[start:start + 3] == ["navigate", "hold", "navigate"], (fault["phases"], log)
+    assert fault["phases"][start + 1][1] >= DROPOUT_AT_X_M - 4.0, (fault["phases"], log)
 
 
 @pytest.mark.processes
