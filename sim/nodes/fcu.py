@@ -147,8 +147,9 @@ class FcuLoop:
             gnss=None if self.gnss is None else self.gnss.sample(t, pos,
                                                                  np.array(truth.vel_w_mps)))
         out += self.core.update(t, sensors, self._thrust)
+        # dead-reckoned too (a failsafe flying on it; see sim.fcu.sitl's tick)
         self.imu.observe_velocity(t, self.core.estimator.vel_w
-                                  if self.core.local_position_valid(t) else None,
+                                  if self.core.position_usable(t) else None,
                                   on_ground=self.core.landed)
         if self.controller.p is not self.core.cfg.control:  # a PARAM_SET changed a gain/limit
             self.controller.set_params(self.core.cfg.control)
