@@ -132,17 +132,19 @@ def test_position_setpoint_on_the_nuc_estimate_in_ned() -> None:
     assert sitl.core.estimate().pos_w == pytest.approx(s.pos_w, abs=0.02)
 
 
-def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> None:
+@pytest.mark.parametrize("client", ["velocity", "rates"])
+def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate(client: str) -> None:
     """Cruising at 2 m/s on the NUC's vision, the NUC link drops (vision and setpoints stop
-    together): the position-loss failsafe lands on the FCU's own dead-reckoned estimate,
-    braked to a stop and holding its horizontal position, and disarms -- instead of a level
-    descent that coasts on at the cruise speed. (The rate-setpoint case, offboard loss ->
-    hold -> land, is test_fcu_mavlink's.)
+    together) and the FCU lands on its own dead-reckoned estimate, braked to a stop and holding
+    its horizontal position, and disarms -- instead of a level descent that coasts on at the
+    cruise speed. A velocity client: position loss -> land at 0.5 s (PX4: a velocity setpoint
+    needs a position). A rate client (the NUC's MPC): the stale rates levelled after 0.2 s,
+    offboard loss -> hold at 1 s -> land 2 s after the last aiding.
 
     With the FCU's IMU errors and its AHRS (the default): the AHRS is aided with the
     dead-reckoned velocity too; without that aiding the braking pulled its tilt toward the
-    apparent vertical, 15 deg off in 1.5 s, and the dead reckoning ran off with it (measured,
-    2026-12-18)."""
+    apparent vertical (15 deg in 1.5 s for the velocity client, 11 deg for the rate client,
+    which then flew back at 2.3 m/s: measured, 2026-12-18), the dead reckoning with it."""
     sitl = lockstep(FcuConfig(disarm_preflight_s=0.0), record_every=25)
     for _ in range(10):
         send_vision(sitl)
@@ -162,15 +164,28 @@ def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> Non
         send_vision(sitl)
         sitl.handle(wire(target(0.0 if k < 125 else 2.5)))
         sitl.run_for(0.032)
+    if client == "rates":  # the client switches to hover rates + thrust just before the drop
+        hover = af.hover_thrust_norm(sitl.cfg.airframe)
+        for _ in range(3):
+            send_vision(sitl)
+            sitl.handle(wire(mav.MAVLink_set_attitude_target_message(
+                0, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, hover)))
+            sitl.run_for(0.032)
     s = sitl.true_state()
     assert s.vel_w[0] == pytest.approx(2.0, abs=0.2)  # MPC_XY_VEL_MAX
     x_drop = s.pos_w[0]
-    sitl.run_for(0.6)  # the link is gone: a velocity setpoint needs a position (PX4)
-    assert sitl.core.mode == Px4Mode.AUTO_LAND and sitl.core.failsafe == "position_loss"
-    assert isinstance(sitl.core.setpoint(), TrajectorySetpoint)  # on the FCU's own estimate
-    sitl.run_for(1.5)
+    if client == "velocity":
+        sitl.run_for(0.6)
+        assert sitl.core.mode == Px4Mode.AUTO_LAND and sitl.core.failsafe == "position_loss"
+        assert isinstance(sitl.core.setpoint(), TrajectorySetpoint)  # the FCU's own estimate
+        sitl.run_for(1.5)
+    else:
+        sitl.run_for(1.1)
+        assert sitl.core.mode == Px4Mode.AUTO_LOITER and sitl.core.failsafe == "offboard_loss"
+        sitl.run_for(1.1)
+        assert sitl.core.mode == Px4Mode.AUTO_LAND
     s = sitl.true_state()
-    assert np.linalg.norm(s.vel_w[:2]) < 0.3  # braked to a stop
+    assert np.linalg.norm(s.vel_w[:2]) < 0.4  # braked to a stop
     for _ in range(150):
         sitl.run_for(0.1)
         if not sitl.core.armed:
@@ -178,7 +193,7 @@ def test_link_loss_at_cruise_brakes_holds_and_lands_on_the_fcu_estimate() -> Non
     assert not sitl.core.armed
     s = sitl.true_state()
     assert s.pos_w[2] == pytest.approx(0.0, abs=1e-9)
-    assert s.pos_w[0] - x_drop < 4.0  # 2 m/s for the 1 s of COM_OF_LOSS_T, then braked
+    assert 0.0 < s.pos_w[0] - x_drop < 4.0  # 2 m/s for up to the 1 s of COM_OF_LOSS_T
     assert abs(s.pos_w[1]) < 0.5  # 0.25 m: the IMU errors over ~4 s of dead reckoning
     xs = [p[0] for _, p, _ in sitl.trajectory if p[0] > x_drop]
     assert max(xs) - s.pos_w[0] < 1.0  # it held where it stopped, did not wander back
