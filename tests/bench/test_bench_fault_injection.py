@@ -11,14 +11,20 @@ on (a warm spare per restartable service):
   the first of the next file) <= 1 s of wall time.
 * a hostile peer publishing waypoints 1 km to the side for 5 s: 0 collisions, completes.
 * a 30 % UWB NLOS rate for the whole flight (the sim's default is 15 %): 0 collisions,
-  completes, EKF RMSE bounded (< 0.5 m).
+  completes, EKF RMSE bounded (< 0.5 m). 2026-12-18: passes with the FCU's IMU errors off
+  (EKF RMSE 0.088 m, 25.1 m); with them on (the default since f7949db) 0 collisions and EKF
+  RMSE 0.18 m, but 20.6 m flown: the navigator's path count (the estimate's jitter counted in
+  >= 0.25 m steps from the first scan) ended the mission early.
 * the MAVLink link FCU <-> bridge dropped for 3 s (realtime 0.3x): 0 collisions, lands (the
   FCU's offboard-loss failsafe may end the mission early: the distance is printed, not
-  asserted). Fails as of 2026-12-18 (README, Faults): the SITL descends without a position.
+  asserted). Passes with 93f0fa9 (one flight, 17:38, FCU errors on: 0 collisions, landed,
+  min clearance 2.83 m; the SITL's failsafe holds and lands on its own dead reckoning); failed
+  before 41c0e99 (a level descent without position, 6 m sideways into the wall).
 * a 1 s LiDAR dropout: HOLD, then NAVIGATE again, completes.
 * the estimate gone for good (the localisation SIGSTOPped in NAVIGATE; realtime 0.3x): the
   lateral drift of the landing that follows is printed (the issue's "no 1.5 m drift"; asserted
-  < 1.0 m; 0.78 m measured).
+  < 1.0 m; 0.78 m measured before 41c0e99, 0.10 m with 93f0fa9: the FCU's land braked and held
+  on its own dead reckoning).
 
 ``make test`` flies the navigator kill, the LiDAR dropout and the hostile peer with a recorder
 crash (tests/services/onboard/test_fault_injection.py).
