@@ -17,6 +17,7 @@ Quaternions are ``(x, y, z, w)``, ``q_ab`` rotates vectors from ``b`` into ``a``
 from __future__ import annotations
 
 import bisect
+import math
 from collections import deque
 from dataclasses import dataclass
 
@@ -25,9 +26,60 @@ from numpy.typing import ArrayLike, NDArray
 
 from domain.camera import optical_pose
 from domain.vehicle import SensorMount
-from messages.rotation import matrix_to_quat, quat_normalize
+from messages.rotation import matrix_to_quat, quat_normalize, yaw_of_quat
 
-__all__ = ["PoseBuffer", "TimedPose", "camera_pose", "slerp"]
+__all__ = ["PoseBuffer", "ProgressCounter", "TimedPose", "camera_pose", "forward_step",
+           "slerp"]
+
+
+class ProgressCounter:
+    """Distance flown forward [m]: the horizontal displacement along the vehicle's heading, in
+    steps of at least ``min_step_m`` (shared by the navigator's ``T_l`` count and the mission
+    manager's length).
+
+    A step is taken once the estimate is ``min_step_m`` or more from the last anchor, and adds
+    its component along the heading (``yaw_of_quat(q_wb)``), signed: an estimate that jitters
+    (hover, a hold, UWB NLOS outliers of tens of cm, a restarted EKF) adds nothing on average,
+    sideways jumps add nothing at all, and moving back counts back. (The path length, the sum
+    of |step|, made 30 % NLOS count 24.4 m for 20.5 m flown: every outlier added.) In a bend
+    the heading follows the axis, so the count is the arc length flown."""
+
+    def __init__(self, min_step_m: float = 0.25) -> None:
+        self.min_step_m = float(min_step_m)
+        self.distance_m = 0.0
+        self._anchor: tuple[float, float] | None = None
+
+    def reset(self, pos_w_m: ArrayLike, distance_m: float | None = None) -> None:
+        """Anchor at ``pos_w_m`` [m, world] (and set the count, when given)."""
+        p = np.asarray(pos_w_m, dtype=np.float64)
+        self._anchor = (float(p[0]), float(p[1]))
+        if distance_m is not None:
+            self.distance_m = float(distance_m)
+
+    def update(self, pos_w_m: ArrayLike, q_wb: ArrayLike) -> float:
+        """Feed one estimate (position [m, world], attitude (x, y, z, w)); returns the count."""
+        p = np.asarray(pos_w_m, dtype=np.float64)
+        if self._anchor is None:
+            self.reset(p)
+            return self.distance_m
+        advance = forward_step(self._anchor, p, q_wb, self.min_step_m)
+        if advance is not None:
+            self.distance_m += advance
+            self._anchor = (float(p[0]), float(p[1]))
+        return self.distance_m
+
+
+def forward_step(anchor_xy: tuple[float, float], pos_w_m: ArrayLike, q_wb: ArrayLike,
+                 min_step_m: float) -> float | None:
+    """The signed advance [m] along the heading of ``q_wb`` (x, y, z, w) from ``anchor_xy`` to
+    ``pos_w_m`` [m, world] once they are ``min_step_m`` or more apart horizontally, else
+    ``None`` (no step yet: keep the anchor). See :class:`ProgressCounter`."""
+    p = np.asarray(pos_w_m, dtype=np.float64)
+    dx, dy = float(p[0]) - anchor_xy[0], float(p[1]) - anchor_xy[1]
+    if math.hypot(dx, dy) < min_step_m:
+        return None
+    yaw = yaw_of_quat(np.asarray(q_wb, dtype=np.float64))
+    return dx * math.cos(yaw) + dy * math.sin(yaw)
 
 
 @dataclass(frozen=True)

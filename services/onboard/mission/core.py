@@ -77,6 +77,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from domain.poses import forward_step
 from messages.common import EstimateHealth, FlightMode, LandedState
 from messages.control import CommandResult, VehicleCommand, VehicleCommandKind, VehicleStatus
 from messages.mission import MissionPhase, MissionStatus, TrackerCommand, TrackerMode
@@ -733,13 +734,13 @@ class MissionCore:
                               max_speed_mps=speed)
 
     def _update_distance(self, inp: MissionInputs) -> None:
-        """Horizontal distance flown since NAVIGATE began, counted in steps of >= 0.25 m so
-        estimate jitter does not add up."""
+        """Forward distance flown since NAVIGATE began: the advance along the heading, in
+        steps of >= 0.25 m, so estimate jitter and outliers do not add up
+        (:func:`domain.poses.forward_step`)."""
         e = inp.estimate
         if e is None or self._anchor is None or inp.estimate_age_s > self.p.estimate_lost_s:
             return
-        x, y = float(e.pos_w_m[0]), float(e.pos_w_m[1])
-        d = math.hypot(x - self._anchor[0], y - self._anchor[1])
-        if d >= 0.25:
+        d = forward_step(self._anchor, e.pos_w_m, e.q_wb, 0.25)
+        if d is not None:
             self.distance_m += d
-            self._anchor = (x, y)
+            self._anchor = (float(e.pos_w_m[0]), float(e.pos_w_m[1]))

@@ -148,6 +148,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from domain.frames import wrap_pi
+from domain.poses import ProgressCounter
 from domain.vehicle import SensorMount
 from messages.navigation import GraphEdge, GraphNode, NavGraph, Waypoint
 from messages.rotation import quat_to_matrix
@@ -1058,14 +1059,16 @@ def paper_centre(
 
 
 TRAVEL_STEP_M = 0.25
-"""The distance travelled (``mission_length_m``) is counted in steps of at least this [m]."""
+"""The distance travelled (``mission_length_m``) is counted in steps of at least this [m]
+(:class:`domain.poses.ProgressCounter`)."""
 
 
 class NavigatorCore:
     """Algorithm 1 with the connectivity graph; one :meth:`step` per scan (pure, no clock).
 
-    ``mission_length_m``: distance to cover [m] (the paper's ``T_l``, measured as the
-    horizontal path flown since the first scan); ``inf`` flies until the tunnel ends.
+    ``mission_length_m``: distance to cover [m] (the paper's ``T_l``, counted as the forward
+    progress since the first scan: :class:`domain.poses.ProgressCounter`); ``inf`` flies until
+    the tunnel ends.
     """
 
     def __init__(
@@ -1077,9 +1080,8 @@ class NavigatorCore:
         self.params = params or NavigatorParams()
         self.mount = mount or SensorMount()
         self.mission_length_m = float(mission_length_m)
-        self.travelled_m = 0.0
+        self._progress = ProgressCounter(TRAVEL_STEP_M)
         self.scan_index = 0
-        self._last_pos: NDArray[np.float64] | None = None
         self._seq = 0
         self._last_good: Waypoint | None = None
         # graph (node arrays)
@@ -1103,6 +1105,11 @@ class NavigatorCore:
     # -- public
 
     @property
+    def travelled_m(self) -> float:
+        """Forward progress since the first scan [m] (:class:`domain.poses.ProgressCounter`)."""
+        return self._progress.distance_m
+
+    @property
     def remaining_m(self) -> float:
         return max(0.0, self.mission_length_m - self.travelled_m)
 
@@ -1113,16 +1120,10 @@ class NavigatorCore:
         p = self.params
         self.scan_index += 1
         pos = np.asarray(pose.pos_w_m, dtype=np.float64)
-        # distance in steps of >= TRAVEL_STEP_M (as the mission manager counts it): the
-        # estimate's jitter while hovering (preflight, take-off, a hold) must not add up to
-        # metres and end the mission early
-        if self._last_pos is None:
-            self._last_pos = pos
-        else:
-            step = float(np.hypot(*(pos[:2] - self._last_pos[:2])))
-            if step >= TRAVEL_STEP_M:
-                self.travelled_m += step
-                self._last_pos = pos
+        # forward progress in steps of >= TRAVEL_STEP_M (as the mission manager counts it):
+        # the estimate's jitter while hovering (preflight, take-off, a hold) and its outliers
+        # (UWB NLOS) must not add up to metres and end the mission early
+        self._progress.update(pos, pose.q_wb)
         m, c, yaw = local_transform(self.mount, pose)
         speed = float(np.linalg.norm(pose.vel_w_mps))
         arr = np.asarray(inp.xyz_s_m)

@@ -229,7 +229,7 @@ def test_tunnel_length_stop_is_along_x_not_the_path_flown():
     for k, y in enumerate((-3.0, 3.0, -3.0), start=1):
         out = step(nav, pts, VehiclePose((95.0, y, 0.5)), k)
         assert out.status is NavStatus.OK
-    assert nav.travelled_m == pytest.approx(18.0)
+    assert nav.travelled_m == pytest.approx(0.0)  # no forward progress either
     out = step(nav, pts, VehiclePose((99.9, 0.0, 0.5)), 5)
     assert out.status is NavStatus.OK  # P_x < T_l: go on
     stop = step(nav, pts, VehiclePose((100.0, 0.0, 0.5)), 6)
