@@ -99,6 +99,7 @@ __all__ = [
     "overlap",
     "overlap_matrix",
     "pair_overlap_matrix",
+    "pair_overlaps",
     "select_greedy",
     "select_images",
     "select_images_from_views",
@@ -284,7 +285,8 @@ class Footprint:
     """Ray-cast geometry of one view: footprint ``points (N, 3)`` [m, world] (hits of the
     footprint grid), ``n_rays`` (grid size, hits or not) and the inverse-depth map
     ``inv_depth (gh, gw)`` [1/m] sampled at pixel coordinates ``grid_u (gw,)``, ``grid_v (gh,)``
-    (0 where nothing is hit)."""
+    (0 where nothing is hit); ``cells (N, 2)`` the footprint grid's (column, row) of each
+    point (``None`` if unknown)."""
 
     view: CameraView
     points: NDArray[np.float64]
@@ -293,6 +295,7 @@ class Footprint:
     grid_v: NDArray[np.float64]
     inv_depth: NDArray[np.float64]
     max_range_m: float = field(default=150.0)
+    cells: NDArray[np.int64] | None = None
 
     def depth_at(self, uv: NDArray[np.float64]) -> NDArray[np.float64]:
         """Surface depth ``Z`` [m] at pixels ``uv (N, 2)`` (bilinear in inverse depth; ``inf``
@@ -325,25 +328,32 @@ def compute_footprints(
     """Ray-cast the footprint (``grid`` = columns x rows) and depth map (``depth_grid``) of
     every view (see the module docstring)."""
     out = []
+    # the optical-frame rays of both grids, once per camera (undistorting them is a 20-step
+    # iteration); world rays are these rotated, as CameraView.pixel_rays does
+    rays: dict[Intrinsics, tuple[NDArray[np.float64], ...]] = {}
     for view in views:
         k = view.intrinsics
-        u = _grid(grid[0], k.width)
-        v = _grid(grid[1], k.height)
-        uu, vv = np.meshgrid(u, v)
-        d = view.pixel_rays(uu, vv)
+        if k not in rays:
+            uu, vv = np.meshgrid(_grid(grid[0], k.width), _grid(grid[1], k.height))
+            du = np.linspace(-0.5, k.width - 0.5, depth_grid[0])
+            dv = np.linspace(-0.5, k.height - 0.5, depth_grid[1])
+            uu_d, vv_d = np.meshgrid(du, dv)
+            unit = CameraView(np.zeros(3), np.eye(3), k).pixel_rays
+            rays[k] = (unit(uu, vv), unit(uu_d, vv_d), du, dv)
+        ray_opt, ray_opt_d, du, dv = rays[k]
+        d = ray_opt @ view.r_w_opt.T
         t = caster.cast(view.t_w_opt, d, max_range_m)
         hit = np.isfinite(t)
         pts = view.t_w_opt + t[hit, None] * d[hit]
-        du = np.linspace(-0.5, k.width - 0.5, depth_grid[0])
-        dv = np.linspace(-0.5, k.height - 0.5, depth_grid[1])
-        uu, vv = np.meshgrid(du, dv)
-        dd = view.pixel_rays(uu, vv)
+        dd = ray_opt_d @ view.r_w_opt.T
         td = caster.cast(view.t_w_opt, dd, max_range_m)
         z = td * (dd @ view.r_w_opt[:, 2])  # optical depth Z = range * cos(off-axis)
         inv = np.where(np.isfinite(z), 1.0 / np.where(np.isfinite(z), z, 1.0), 0.0)
+        cell = np.flatnonzero(hit)
         out.append(
             Footprint(
-                view, pts, grid[0] * grid[1], du, dv, inv.reshape(dv.size, du.size), max_range_m
+                view, pts, grid[0] * grid[1], du, dv, inv.reshape(dv.size, du.size), max_range_m,
+                cells=np.column_stack([cell % grid[0], cell // grid[0]]),
             )
         )
     return out
@@ -354,8 +364,17 @@ def overlap(fa: Footprint, fb: Footprint, *, rel_tol: float = 0.02, abs_tol: flo
     ``b`` (in ``b``'s image, in front, within range, not occluded). 0 for an empty footprint."""
     if len(fa.points) == 0:
         return 0.0
+    ok = _visible(fa.points, fb, rel_tol, abs_tol)
+    return float(ok.sum() / len(fa.points))
+
+
+def _visible(
+    points_w: NDArray[np.float64], fb: Footprint, rel_tol: float, abs_tol: float
+) -> NDArray[np.bool_]:
+    """Which world points ``(N, 3)`` are visible in ``fb`` (the test of :func:`overlap`, point
+    by point: the mask of a subset is the subset of the mask)."""
     k = fb.view.intrinsics
-    uv, z, rng = fb.view.project(fa.points)
+    uv, z, rng = fb.view.project(points_w)
     ok = (z > 1e-6) & (rng <= fb.max_range_m)
     ok &= (uv[:, 0] >= -0.5) & (uv[:, 0] <= k.width - 0.5)
     ok &= (uv[:, 1] >= -0.5) & (uv[:, 1] <= k.height - 0.5)
@@ -363,7 +382,7 @@ def overlap(fa: Footprint, fb: Footprint, *, rel_tol: float = 0.02, abs_tol: flo
         zmap = fb.depth_at(uv[ok])
         vis = z[ok] <= zmap * (1.0 + rel_tol) + abs_tol
         ok[np.flatnonzero(ok)[~vis]] = False
-    return float(ok.sum() / len(fa.points))
+    return ok
 
 
 def overlap_matrix(
@@ -391,6 +410,237 @@ def pair_overlap_matrix(directional: ArrayLike) -> NDArray[np.float64]:
     """Symmetric pair overlap ``min(M[i, j], M[j, i])`` (the selection criterion)."""
     m = np.asarray(directional, dtype=np.float64)
     return np.minimum(m, m.T)
+
+
+def pair_overlaps(
+    footprints: Sequence[Footprint],
+    threshold: float = 0.70,
+    *,
+    max_pair_distance_m: float = 30.0,
+    rel_tol: float = 0.02,
+    abs_tol: float = 0.05,
+    chunks: Sequence[float] = (0.5,),
+) -> NDArray[np.float64]:
+    """The pair overlaps the selection reads, without computing what it does not read.
+
+    Returns a symmetric ``(n, n)`` matrix ``P`` (1 on the diagonal, 0 for camera centres more
+    than ``max_pair_distance_m`` apart) where ``P[i, j]`` is exactly
+    ``pair_overlap_matrix(overlap_matrix(...))[i, j]`` wherever that is ``>= threshold`` and
+    for every successive pair ``j = i + 1``; elsewhere it is an upper bound of it that is
+    ``< threshold``. :func:`select_images` only reads whether a non-successive pair reaches
+    the threshold and, where it does or the pair is successive, its value, so its result on
+    ``P`` is the same as on the full matrix.
+
+    Why: the full directional matrix costs two footprint projections (~5000 samples each) per
+    pair, ``O(n^2)``: a 30 m flight at 10 frames/s has every pair within 30 m, and nearly all
+    pairs are far below the threshold. Here:
+
+    1. :func:`_block_bounds` bounds every ``overlap(i -> j)`` from blocks of 8 x 6 footprint
+       cells, each in a sphere: a block wholly behind ``j``, beyond its range or outside every
+       direction ``j``'s lens can image is culled (none of its samples is visible). A pair
+       whose bound is below the threshold is done (~70 % of the pairs of a recorded flight).
+    2. Otherwise the direction with the lower bound is counted first, over the samples of the
+       blocks not culled, nearest to its camera first (the near ring is what leaves the view
+       of a camera moving on), in prefixes of ``chunks`` (fractions); as soon as the samples
+       found not visible make ``>= threshold`` impossible, the bound is stored. The culled
+       samples are counted too once the pair may reach the threshold, so every value stored
+       at or above the threshold is counted over all samples; the other direction is counted
+       only when the first reaches the threshold.
+
+    Every sample's visibility is :func:`overlap`'s test, so the counts, and the overlaps, are
+    the same (tests/services/inspection/test_selection.py checks it against the full matrix).
+    """
+    n = len(footprints)
+    m = np.eye(n)
+    if n == 0:
+        return m
+    centres = np.array([f.view.t_w_opt for f in footprints]).reshape(n, 3)
+    ub, culled, block_of = _block_bounds(footprints)
+    order = [
+        np.argsort(np.linalg.norm(f.points - f.view.t_w_opt, axis=1), kind="stable")
+        for f in footprints
+    ]
+    nearest_first = [f.points[o] for f, o in zip(footprints, order, strict=True)]
+    block_nf = [None if b is None else b[o] for b, o in zip(block_of, order, strict=True)]
+
+    def directional(a: int, b: int, exact: bool) -> float:
+        pts = nearest_first[a]
+        n_pts = len(pts)
+        if n_pts == 0:
+            return 0.0
+        if exact:
+            return float(_visible(pts, footprints[b], rel_tol, abs_tol).sum() / n_pts)
+        # the samples of blocks culled for b are not visible in b (_block_bounds): count the
+        # others first, and the culled ones only when the pair may reach the threshold, so the
+        # value returned is counted over every sample
+        blk = block_nf[a]
+        off = None if blk is None or not culled[a][b].any() else culled[a][b][blk]
+        rest, later = (pts, pts[:0]) if off is None else (pts[~off], pts[off])
+        n_rest, seen, visible = len(rest), 0, 0
+        for frac in (*chunks, 1.0):
+            end = max(seen, min(n_rest, int(np.ceil(frac * n_rest))))
+            if end == seen:
+                continue
+            visible += int(_visible(rest[seen:end], footprints[b], rel_tol, abs_tol).sum())
+            # all not yet counted assumed visible, the culled samples not
+            bound = (n_rest - (end - visible)) / n_pts
+            seen = end
+            if seen < n_rest and bound < threshold:
+                return bound
+        if len(later) and visible / n_pts >= threshold:
+            visible += int(_visible(later, footprints[b], rel_tol, abs_tol).sum())
+        return visible / n_pts
+
+    for i in range(n - 1):
+        dist = np.linalg.norm(centres[i + 1 :] - centres[i], axis=1)
+        for j in (i + 1 + np.flatnonzero(dist <= max_pair_distance_m)).tolist():
+            successive = j == i + 1
+            if not successive and min(ub[i, j], ub[j, i]) < threshold:
+                m[i, j] = m[j, i] = min(ub[i, j], ub[j, i])
+                continue
+            first, second = (i, j) if ub[i, j] <= ub[j, i] else (j, i)
+            a = directional(first, second, successive)
+            if a >= threshold or successive:
+                a = min(a, directional(second, first, successive))
+            m[i, j] = m[j, i] = a
+    return m
+
+
+@dataclass(frozen=True)
+class _ImageRegion:
+    """Where in a view a world point can be in the image, as cones and planes of its optical
+    frame (conservative: every direction that :func:`overlap`'s test can count is inside).
+    Directions with off-axis angle ``theta`` in ``intervals`` (radians, ``(k, 2)``) only;
+    within the first interval also ``x_lo <= X/Z <= x_hi`` and ``y_lo <= Y/Z <= y_hi``."""
+
+    intervals: NDArray[np.float64]
+    box: tuple[float, float, float, float]
+
+
+_REGIONS: dict[Intrinsics, _ImageRegion] = {}
+
+
+def _image_region(k: Intrinsics) -> _ImageRegion:
+    """The :class:`_ImageRegion` of a camera, from its distortion by dense sampling.
+
+    A polynomial lens is not monotone far off axis (``k3 < 0`` folds rays ~65 deg off axis
+    back into the image), so the region is found, not assumed: the distorted radius is at least
+    ``g(r) = |r (1 + k1 r^2 + k2 r^4 + k3 r^6)| - 4 (|p1| + |p2|) r^2`` (``r = tan theta``), so
+    ``theta`` can be in the image only where ``g(r)`` is at most the image corners' normalised
+    radius; this is sampled every ~1e-5 rad and each admissible run widened by 3 samples. The box
+    is the extent of the in-image samples of a 1201 x 1201 grid of the first interval's
+    directions, widened by 3 grid steps and 1 %."""
+    if k in _REGIONS:
+        return _REGIONS[k]
+    d = k.distortion
+    cu = np.array([-0.5 - k.cx, k.width - 0.5 - k.cx]) / k.fx
+    cv = np.array([-0.5 - k.cy, k.height - 0.5 - k.cy]) / k.fy
+    rho_img = float(np.sqrt(np.max(cu**2) + np.max(cv**2)))
+    theta = np.linspace(0.0, np.pi / 2, 160_001)[:-1]
+    r = np.tan(theta)
+    r2 = r * r
+    g = np.abs(r * (1.0 + r2 * (d.k1 + r2 * (d.k2 + r2 * d.k3)))) - 4 * (abs(d.p1) + abs(d.p2)) * r2
+    ok = g <= rho_img * (1 + 1e-6) + 1e-9
+    ok = np.convolve(ok.astype(np.int64), np.ones(7, dtype=np.int64), mode="same") > 0
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int64), [0]])))
+    step = theta[1]
+    intervals = []
+    for a, b in edges.reshape(-1, 2):
+        hi = np.pi if b >= len(theta) else theta[b - 1] + step  # open to the end: no bound
+        intervals.append((theta[a] if a > 0 else 0.0, hi))
+    iv = np.array(intervals, dtype=np.float64).reshape(-1, 2)
+    rmax = np.tan(min(iv[0, 1], np.pi / 2 - 1e-3)) if len(iv) else 0.0
+    g1 = np.linspace(-rmax, rmax, 1201)
+    gx, gy = np.meshgrid(g1, g1)
+    xy = np.column_stack([gx.ravel(), gy.ravel()])
+    xy = xy[np.hypot(xy[:, 0], xy[:, 1]) <= rmax]
+    uv, _ = project_optical(k, np.column_stack([xy, np.ones(len(xy))]))
+    inside = ((uv[:, 0] >= -0.5) & (uv[:, 0] <= k.width - 0.5)
+              & (uv[:, 1] >= -0.5) & (uv[:, 1] <= k.height - 0.5))
+    pad = 3 * (g1[1] - g1[0]) if len(g1) > 1 else 0.0
+    if np.any(inside):
+        lo, hi = xy[inside].min(axis=0), xy[inside].max(axis=0)
+        box = (lo[0] - pad - 0.01 * abs(lo[0]), hi[0] + pad + 0.01 * abs(hi[0]),
+               lo[1] - pad - 0.01 * abs(lo[1]), hi[1] + pad + 0.01 * abs(hi[1]))
+    else:
+        box = (-np.inf, np.inf, -np.inf, np.inf)
+    _REGIONS[k] = out = _ImageRegion(iv, tuple(float(b) for b in box))
+    return out
+
+
+def _block_bounds(
+    footprints: Sequence[Footprint], block: tuple[int, int] = (8, 6)
+) -> tuple[NDArray[np.float64], list[NDArray[np.bool_]], list[NDArray[np.int64] | None]]:
+    """Upper bounds ``U[i, j] >= overlap(i -> j)`` ``(n, n)`` from blocks of footprint samples,
+    with, per footprint ``i``, the culled blocks ``(n, B_i)`` (True: no sample of the block is
+    visible in ``j``) and each sample's block ``(N_i,)`` (``None`` where unknown).
+
+    ``i``'s samples are grouped by ``block`` (columns x rows) of its footprint grid, each block
+    bounded by a sphere (centroid, farthest sample); a block whose sphere lies wholly behind
+    ``j``, beyond its range or outside every direction of :func:`_image_region` has no sample
+    visible in ``j``, so ``U[i, j] = 1 - (samples in such blocks) / N``. Spheres are widened by
+    1e-6 (relative and in metres) against rounding. 1 (and nothing culled) where nothing is
+    known."""
+    n = len(footprints)
+    u = np.ones((n, n))
+    culled: list[NDArray[np.bool_]] = [np.zeros((n, 0), dtype=bool)] * n
+    block_of: list[NDArray[np.int64] | None] = [None] * n
+    if n == 0 or any(f.cells is None for f in footprints):
+        return u, culled, block_of
+    views = [f.view for f in footprints]
+    t = np.array([v.t_w_opt for v in views])
+    rot = np.array([v.r_w_opt for v in views])
+    groups: dict[Intrinsics, list[int]] = {}
+    for j, v in enumerate(views):
+        groups.setdefault(v.intrinsics, []).append(j)
+    for i, f in enumerate(footprints):
+        if len(f.points) == 0:
+            u[i] = 0.0
+            u[i, i] = 1.0
+            continue
+        key = (f.cells[:, 0] // block[0]) * 100_003 + f.cells[:, 1] // block[1]
+        _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+        block_of[i] = inv
+        c = np.zeros((len(cnt), 3))
+        np.add.at(c, inv, f.points)
+        c /= cnt[:, None]
+        rad = np.zeros(len(cnt))
+        np.maximum.at(rad, inv, np.linalg.norm(f.points - c[inv], axis=1))
+        rad = rad * (1 + 1e-6) + 1e-6
+        q = np.einsum("jbk,jkl->jbl", c[None, :, :] - t[:, None, :], rot)  # (n, B, 3) optical
+        dist = np.linalg.norm(q, axis=2)
+        out = (q[..., 2] + rad < 1e-6) | (dist - rad > f.max_range_m)
+        for k, js in groups.items():
+            rr = np.broadcast_to(rad, (len(js), len(rad))).reshape(-1)
+            see = _may_see(q[js].reshape(-1, 3), dist[js].reshape(-1), rr, _image_region(k))
+            out[js] |= ~see.reshape(len(js), -1)
+        out[i] = False
+        culled[i] = out
+        u[i] = 1.0 - (cnt[None, :] * out).sum(axis=1) / len(f.points)
+        u[i, i] = 1.0
+    return u, culled, block_of
+
+
+def _may_see(q: NDArray[np.float64], dist: NDArray[np.float64], rad: NDArray[np.float64],
+             region: _ImageRegion) -> NDArray[np.bool_]:
+    """Whether spheres (optical centres ``q (B, 3)``, ``dist (B,)`` from the camera, radii
+    ``rad (B,)``) may hold a direction of ``region``."""
+    theta = np.arctan2(np.hypot(q[:, 0], q[:, 1]), q[:, 2])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        alpha = np.where(rad < dist, np.arcsin(np.clip(rad / dist, 0.0, 1.0)), np.pi)
+    lo, hi = theta - alpha, theta + alpha
+    iv = region.intervals
+    if len(iv) == 0:
+        return np.zeros(len(q), dtype=bool)
+    hits = (lo[:, None] <= iv[None, :, 1]) & (hi[:, None] >= iv[None, :, 0])
+    x_lo, x_hi, y_lo, y_hi = region.box
+    # wholly on the far side of one of the box's planes through the camera (x = x_hi z, ...)
+    planes = np.array([[1.0, 0.0, -x_hi], [-1.0, 0.0, x_lo], [0.0, 1.0, -y_hi], [0.0, -1.0, y_lo]])
+    planes = planes[np.all(np.isfinite(planes), axis=1)]
+    planes /= np.linalg.norm(planes, axis=1, keepdims=True)
+    outside_box = np.any(q @ planes.T > rad[:, None], axis=1)
+    first = hits[:, 0] & ~outside_box
+    return first | np.any(hits[:, 1:], axis=1)
 
 
 def iou_from_directional(a: ArrayLike, b: ArrayLike) -> NDArray[np.float64]:
@@ -534,15 +784,17 @@ def select_images_from_views(
     max_range_m: float = 150.0,
     max_pair_distance_m: float = 30.0,
 ) -> tuple[SelectionResult, NDArray[np.float64]]:
-    """End to end: footprints on ``mesh``, directional overlap matrix, DP selection. Returns the
-    result and the directional matrix ``M[i, j] = overlap(i -> j)``."""
+    """End to end: footprints on ``mesh``, pair overlaps, DP selection. Returns the result and
+    the pair-overlap matrix of :func:`pair_overlaps` (exact wherever the selection reads a
+    value, an upper bound below ``threshold`` elsewhere; the selection is the one the full
+    :func:`overlap_matrix` gives, at a fraction of its cost)."""
     with MeshRayCaster(mesh) as caster:
         fps = compute_footprints(
             views, caster, grid=grid, depth_grid=depth_grid, max_range_m=max_range_m
         )
-    m = overlap_matrix(fps, max_pair_distance_m=max_pair_distance_m)
+    m = pair_overlaps(fps, threshold, max_pair_distance_m=max_pair_distance_m)
     centres = np.array([v.t_w_opt for v in views])
-    return select_images(pair_overlap_matrix(m), threshold=threshold, centres=centres), m
+    return select_images(m, threshold=threshold, centres=centres), m
 
 
 # ------------------------------------------------------------------------------ image fallback

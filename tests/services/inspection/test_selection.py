@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 
 import cv2
 import numpy as np
 import pytest
 
+from domain.camera import CameraModel, Distortion, Intrinsics
 from services.inspection.selection import (
     CameraView,
     MeshRayCaster,
@@ -19,6 +21,7 @@ from services.inspection.selection import (
     overlap,
     overlap_matrix,
     pair_overlap_matrix,
+    pair_overlaps,
     select_greedy,
     select_images,
 )
@@ -108,6 +111,36 @@ def test_dp_selection_on_tunnel_flight(footprints):
     assert res.length_m == pytest.approx(15.0)
     assert res.images_per_100m == pytest.approx(100 * res.count / 15.0)
     assert res.summary()["count"] == res.count
+
+
+def test_pair_overlaps_select_the_same_images(tunnel):
+    """The pruned pair overlaps give the selection of the full matrix, exactly: every value the
+    DP reads is the full matrix's, bit for bit, and the others are bounds below the threshold.
+    A flight with a hover, a yaw away and back and a 4 m jump (so pairs are pruned for several
+    reasons) and a 0.25 m grid of stations."""
+    s = np.concatenate([np.arange(10.0, 16.0, 0.25), np.full(6, 16.0), [20.0, 20.25, 20.5]])
+    # a distorted lens (a recorded run's calibration: k3 < 0 folds far off-axis rays back in)
+    k = Intrinsics.from_hfov(640, 360, 69.0)
+    k = dataclasses.replace(k, distortion=Distortion(-0.0565, 0.0682, 0.00037, 0.00069, -0.0218))
+    views = forward_views(tunnel.centreline, s, CameraModel(k))
+    for idx, deg in zip(range(24, 30), (0, 20, 40, 40, 20, 0), strict=True):
+        a = np.deg2rad(deg)  # the hover turns left and back
+        rz = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        views[idx] = CameraView(views[idx].t_w_opt, rz @ views[idx].r_w_opt, k)
+    with MeshRayCaster(tunnel.mesh) as caster:
+        fps = compute_footprints(views, caster, grid=(48, 27), depth_grid=(64, 36))
+    full = pair_overlap_matrix(overlap_matrix(fps))
+    fast = pair_overlaps(fps, 0.70)
+    iu = np.triu_indices(len(fps), 1)
+    read = (full[iu] >= 0.70) | (iu[1] == iu[0] + 1)
+    assert 0 < read.sum() < 0.5 * read.size  # most pairs are pruned
+    assert np.array_equal(fast[iu][read], full[iu][read])
+    assert np.all(fast[iu][~read] < 0.70) and np.all(fast[iu][~read] >= full[iu][~read])
+    np.testing.assert_array_equal(fast, fast.T)
+    a, b = select_images(full, threshold=0.70), select_images(fast, threshold=0.70)
+    assert a.indices == b.indices and len(a.indices) > 4
+    np.testing.assert_array_equal(a.successive_overlaps, b.successive_overlaps)
+    assert a.violations == b.violations
 
 
 def test_dp_beats_greedy_when_not_monotone():
