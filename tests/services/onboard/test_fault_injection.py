@@ -19,7 +19,8 @@ message to its successor's first) is at most 1 s of wall time (its open chunk, a
 ``flush_interval_s`` = 0.5 s, plus the restart).
 
 ``make test`` flies one representative kill (the navigator: the lockstep deadlock of the issue)
-followed by the dropout in one flight, and the hostile peer with the recorder crash.
+followed by the dropout in one flight under a 30 % UWB NLOS rate, and the hostile peer with the
+recorder crash.
 The whole matrix (every onboard service, the NLOS rate, the link drop, the estimate gone while
 landing) is ``tests/bench/test_bench_fault_injection.py`` (``make bench``): each flight takes
 minutes on a loaded two-core machine.
@@ -87,12 +88,15 @@ def check_restart_goal(fault: dict[str, Any]) -> None:
 @pytest.mark.processes
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_sigkill_of_the_navigator_then_a_lidar_dropout_complete_the_mission(
+def test_nlos_a_navigator_sigkill_then_a_lidar_dropout_complete_the_mission(
         tmp_path: Path) -> None:
-    """One flight, two faults in turn (one flight instead of two keeps ``make test`` short):
-    the navigator SIGKILLed at 6 m, then the LiDAR blind for 1 s from x = 16 m. After the
-    dropout the mission must go NAVIGATE -> HOLD -> NAVIGATE."""
+    """One flight, three faults (one flight instead of three keeps ``make test`` short): the
+    UWB at a 30 % NLOS rate all along (the sim's default is 15 %), the navigator SIGKILLed at
+    6 m, then the LiDAR blind for 1 s from x = 16 m. After the dropout the mission must go
+    NAVIGATE -> HOLD -> NAVIGATE; the estimate's error stays bounded (EKF RMSE < 0.5 m, the
+    bench's bound)."""
     summary, fault, log = fly_with_kill(tmp_path / "run", "navigator", kill_at_m=6.0, extra=(
+        "--set", "services.uwb.params.nlos_prob=0.3",
         "--set", f"services.lidar.params.dropout_after_x_m={DROPOUT_AT_X_M}",
         "--set", "services.lidar.params.dropout_s=1.0"))
     check_flight(summary, fault, log)
@@ -103,6 +107,7 @@ def test_sigkill_of_the_navigator_then_a_lidar_dropout_complete_the_mission(
                 if p == "navigate" and d < DROPOUT_AT_X_M - 1.0)
     assert seen[start:start + 3] == ["navigate", "hold", "navigate"], (fault["phases"], log)
     assert fault["phases"][start + 1][1] >= DROPOUT_AT_X_M - 4.0, (fault["phases"], log)
+    assert summary["ekf_rmse_m"] < 0.5, summary
 
 
 @pytest.mark.processes
