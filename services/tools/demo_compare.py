@@ -45,7 +45,10 @@ max 25 on 2 cores) took 29.4 min: paper flight 306 s, its reconstruction 971 s (
 selection of its 341 frames 461 s), adit's flight 312 s, reconstruction 172 s; 1067 s of CPU
 (user + system) in all. 30 m gives each method 3 counted stations (20, 25, 30 m): the first
 ~15 m are seen only ahead of the forward camera (never framed whole), and the flown stretch
-ends ~2 m past the length."""
+ends ~2 m past the length. Again after 306c733 (the faster image selection), from the clean
+clone of 2bca4b9 that had just run .ci/run, on the quiet 2-core VM (load average 1.5-3.0, no
+other job): 707 s = 11.8 min (paper flight 244 s, its reconstruction 264 s, adit's flight 92 s,
+reconstruction 107 s; 14 min 16 s of user CPU)."""
 
 PUBLISHED: Mapping[str, str] = {
     "length": "200 (real highway tunnel); ~250 (simulated mine)",
@@ -478,7 +481,8 @@ def run_compare(out_dir: Path, length_m: float, timeout_s: float, adit: Runner) 
         f"The paper flew 200 m. {length_m:g} m is flown here so that both flights and both "
         "reconstructions aim at 20 minutes on 2 cores (about 12 min measured step by step on a "
         "lightly loaded 2-core VM; a whole run on the same VM at a load average of ~10 took "
-        "29 min): the paper's camera renders about a frame a second on one core at 10 fps "
+        "29 min, and 11.8 min on the quiet VM after a faster image selection): the paper's "
+        "camera renders about a frame a second on one core at 10 fps "
         "(twice adit's 5 fps); `adit demo --compare --length 200` flies the paper's length "
         "(over an hour here).",
         f"The paper's tie-point bins (50 / 100 / 200 m between a pair's cameras) need "
