@@ -120,6 +120,11 @@ class Rig(ServiceRig):
                         axis_pub.publish(AxisOffset(t_ns, off[0] / math.cos(YAW), off[1], 0.02,
                                                     0.02, YAW, tuple(est)))
                     else:  # the straight tunnel runs along x: the scan sees it at -YAW
+                        if sync:  # the estimate's yaw read once this sample's attitude is in
+                            self.wait_until(lambda t=t_ns, n=k + 1: svc._attitude is not None
+                                            and svc._attitude.t_ns >= t and svc.counters[
+                                                "imu_samples"] >= n,
+                                            what=f"attitude {k}")
                         yaw_est = (yaw_of_quat(svc.core.state().q_wb) if svc.core.initialised
                                    else yaw_of_quat(q_fcu(t_ns)))
                         axis_pub.publish(AxisOffset(
