@@ -67,7 +67,7 @@ from messages.codec import decode
 from messages.sim import SimStatus
 from messages.topics import SIM_STATUS
 from services.runtime.bus import Bus, BusConfig, BusError, BusMode, HubRole, RawSample
-from tests.harness.net import free_port
+from tests.harness.net import free_port, isolated_mission_stack
 
 ROOT = Path(__file__).resolve().parents[2]
 MODE = os.environ.get("ADIT_BENCH_CPU_MODE", "lockstep")
@@ -118,18 +118,10 @@ def _cpu(p: psutil.Process) -> float | None:
 
 
 def test_bench_cpu_seconds_per_simulated_second_of_each_service(tmp_path: Path) -> None:
-    hub, api_r, api_b, nuc_b, nuc_r, ws = (free_port() for _ in range(6))
-    vehicle = f"cpu{hub}"
+    stack = isolated_mission_stack("cpu")
+    hub, vehicle, ws = stack.hub, stack.vehicle, free_port()
     channels, columns = (int(v) for v in LIDAR.split("x"))
-    sets = ["supervisor.startup_deadline_s=120.0", f'bus.hub="tcp/127.0.0.1:{hub}"',
-            f'bus.vehicle="{vehicle}"',
-            f"services.fcu.params.api_remote_port={api_r}",
-            f"services.fcu.params.api_bind_port={api_b}",
-            f"services.fcu.params.nuc_bind_port={nuc_b}",
-            f"services.fcu.params.nuc_remote_port={nuc_r}",
-            'services.mavlink_bridge.params.udp_bind_host="127.0.0.1"',
-            f"services.mavlink_bridge.params.udp_bind_port={nuc_r}",
-            f"services.mavlink_bridge.params.udp_remote_port={nuc_b}",
+    sets = [*stack.sets,
             f"services.lidar.params.channels={channels}",
             f"services.lidar.params.columns={columns}"]
     if FOXGLOVE:

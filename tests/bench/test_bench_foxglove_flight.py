@@ -41,7 +41,7 @@ from messages.stamps import timestamp_to_ns
 from messages.topics import LIDAR_SCAN
 from services.runtime.bus import Bus, BusConfig, BusError, BusMode, HubRole, RawSample
 from tests.harness.foxglove_ws import FoxgloveClient, Received
-from tests.harness.net import free_port
+from tests.harness.net import free_port, isolated_mission_stack
 
 ROOT = Path(__file__).resolve().parents[2]
 BUDGET_P99_S = 0.100
@@ -68,18 +68,10 @@ def _connect(port: int, deadline: float, on_message) -> FoxgloveClient:  # type:
 
 def test_bench_lidar_scan_latency_to_a_websocket_client_while_the_mission_flies(
         tmp_path: Path) -> None:
-    hub, api_r, api_b, nuc_b, nuc_r, ws = (free_port() for _ in range(6))
-    vehicle = f"fox{hub}"
+    stack = isolated_mission_stack("fox")
+    hub, vehicle, ws = stack.hub, stack.vehicle, free_port()
     channels, columns = (int(v) for v in LIDAR.split("x"))
-    sets = ["supervisor.startup_deadline_s=120.0", f'bus.hub="tcp/127.0.0.1:{hub}"',
-            f'bus.vehicle="{vehicle}"',
-            f"services.fcu.params.api_remote_port={api_r}",
-            f"services.fcu.params.api_bind_port={api_b}",
-            f"services.fcu.params.nuc_bind_port={nuc_b}",
-            f"services.fcu.params.nuc_remote_port={nuc_r}",
-            'services.mavlink_bridge.params.udp_bind_host="127.0.0.1"',
-            f"services.mavlink_bridge.params.udp_bind_port={nuc_r}",
-            f"services.mavlink_bridge.params.udp_remote_port={nuc_b}",
+    sets = [*stack.sets,
             "services.foxglove.enabled=true", f"services.foxglove.params.port={ws}",
             f"services.lidar.params.channels={channels}",
             f"services.lidar.params.columns={columns}"]

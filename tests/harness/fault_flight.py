@@ -50,7 +50,7 @@ from messages.mission import MissionPhase
 from messages.navigation import Waypoint
 from messages.topics import WAYPOINT
 from services.tools import mission_cli
-from tests.harness.net import free_port
+from tests.harness.net import isolated_mission_stack
 
 
 class LinkRelay:
@@ -158,17 +158,9 @@ def main(argv: list[str] | None = None) -> int:
     ns = ap.parse_args(argv)
 
     # its own hub, vehicle name and MAVLink ports: another flight may be running on this host
-    hub, api_r, api_b, nuc_b, nuc_r = (free_port() for _ in range(5))
-    # a cold start of twelve processes on a loaded two-core machine can take over 30 s
-    isolated = ["supervisor.startup_deadline_s=120.0", f'bus.hub="tcp/127.0.0.1:{hub}"',
-                f'bus.vehicle="fault{hub}"',
-                f"services.fcu.params.api_remote_port={api_r}",
-                f"services.fcu.params.api_bind_port={api_b}",
-                f"services.fcu.params.nuc_bind_port={nuc_b}",
-                f"services.fcu.params.nuc_remote_port={nuc_r}",
-                'services.mavlink_bridge.params.udp_bind_host="127.0.0.1"',
-                f"services.mavlink_bridge.params.udp_bind_port={nuc_r}",
-                f"services.mavlink_bridge.params.udp_remote_port={nuc_b}"]
+    stack = isolated_mission_stack("fault")
+    nuc_b, nuc_r = stack.nuc_bind_port, stack.nuc_remote_port
+    isolated = list(stack.sets)
     relay = None
     if ns.link_drop_s > 0:
         relay = LinkRelay(nuc_b, nuc_r)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,3 +65,33 @@ def free_instances(profile_path: str | Path, count: int, *, start: int = 1,
         if len(found) == count:
             return found
     raise RuntimeError(f"no {count} instances of {profile_path} with free ports")
+
+
+@dataclass(frozen=True)
+class IsolatedStack:
+    """A mission stack's own hub, vehicle name and MAVLink ports (another flight may be running
+    on this host): ``sets`` are the ``--set`` overrides for deploy/mission.toml."""
+
+    hub: int
+    vehicle: str
+    nuc_bind_port: int
+    nuc_remote_port: int
+    sets: tuple[str, ...]
+
+
+def isolated_mission_stack(prefix: str) -> IsolatedStack:
+    """Fresh loopback ports for ``adit mission``'s hub and FCU <-> bridge links, the vehicle
+    named ``prefix + hub port``, and a 120 s start-up deadline (a cold start of twelve
+    processes on a loaded two-core machine can take over 30 s)."""
+    hub, api_r, api_b, nuc_b, nuc_r = (free_port() for _ in range(5))
+    vehicle = f"{prefix}{hub}"
+    sets = ("supervisor.startup_deadline_s=120.0", f'bus.hub="tcp/127.0.0.1:{hub}"',
+            f'bus.vehicle="{vehicle}"',
+            f"services.fcu.params.api_remote_port={api_r}",
+            f"services.fcu.params.api_bind_port={api_b}",
+            f"services.fcu.params.nuc_bind_port={nuc_b}",
+            f"services.fcu.params.nuc_remote_port={nuc_r}",
+            'services.mavlink_bridge.params.udp_bind_host="127.0.0.1"',
+            f"services.mavlink_bridge.params.udp_bind_port={nuc_r}",
+            f"services.mavlink_bridge.params.udp_remote_port={nuc_b}")
+    return IsolatedStack(hub, vehicle, nuc_b, nuc_r, sets)
